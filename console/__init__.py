@@ -1,0 +1,1 @@
+"""Composition root, operator console (Textual), command line and control socket."""

@@ -1,0 +1,1 @@
+"""One module per `fieldwatch` subcommand, each exposing `add_parser(subparsers)`."""

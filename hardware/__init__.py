@@ -1,0 +1,1 @@
+"""Hardware adapters: serial links, XBee frames, Firebird V driver, cameras."""

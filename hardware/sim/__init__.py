@@ -1,0 +1,1 @@
+"""Simulated twins of every device, speaking the real protocols over pseudo-terminals."""

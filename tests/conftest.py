@@ -1,0 +1,6 @@
+"""Shared test settings: hypothesis tuned for a shared, noisy 2-core machine."""
+
+from hypothesis import HealthCheck, settings
+
+settings.register_profile("fieldwatch", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("fieldwatch")
