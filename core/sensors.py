@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import bisect
+from collections.abc import Iterable
 from dataclasses import dataclass
+
+from core.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -58,3 +62,238 @@ class AlarmPolicy:
     """Consecutive readings under the threshold before the alarm is raised."""
     max_age_s: float = 120.0
     """A reading older than this is stale: shown as missing, never as the last value."""
+
+
+# --- conversion -------------------------------------------------------------------------
+
+
+def adc_to_volts(raw: int, spec: SensorSpec) -> float:
+    """ADC counts -> volts at the XBee pin: raw / (2**bits - 1) * VREF (Digi's formula)."""
+    full = (1 << spec.adc_bits) - 1
+    if not 0 <= raw <= full:
+        raise InputError(f"ADC reading {raw} outside 0..{full} for a {spec.adc_bits}-bit ADC")
+    return raw * spec.vref_v / full
+
+
+def sensor_volts(pin_v: float, spec: SensorSpec) -> float:
+    """Pin volts -> the sensor's own output volts, undoing the resistor divider."""
+    return pin_v * spec.divider
+
+
+def vwc_from_volts(v: float, spec: SensorSpec) -> float:
+    """Sensor volts -> volumetric water content %, clamped to 0..100.
+
+    With `spec.table` the points are interpolated linearly (held flat beyond the
+    ends); otherwise the straight line through (dry_v, 0 %) and (wet_v, wet_pct).
+    """
+    if spec.table:
+        points = sorted(spec.table)
+        xs = [p[0] for p in points]
+        ys = [p[1] for p in points]
+        pct = _interp(v, xs, ys)
+    else:
+        if spec.dry_v == spec.wet_v:
+            raise InputError(f"sensor {spec.subfield}: dry_v and wet_v are both {spec.dry_v} V")
+        pct = (v - spec.dry_v) / (spec.wet_v - spec.dry_v) * spec.wet_pct
+    return min(100.0, max(0.0, pct))
+
+
+def _interp(x: float, xs: list[float], ys: list[float]) -> float:
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[-1]:
+        return ys[-1]
+    k = bisect.bisect_right(xs, x)
+    x0, x1, y0, y1 = xs[k - 1], xs[k], ys[k - 1], ys[k]
+    return y0 if x1 == x0 else y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+
+
+def plausible(sensor_v: float, spec: SensorSpec) -> bool:
+    """True when the sensor volts can come from a connected, working sensor."""
+    return spec.min_plausible_v <= sensor_v <= spec.max_plausible_v
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """A sample converted with its sensor's spec: volts, moisture and whether it is usable."""
+
+    subfield: str
+    node: str
+    channel: str
+    raw: int | None
+    pin_v: float
+    sensor_v: float
+    vwc_pct: float | None
+    """None when the reading is a fault (volts outside the plausible range)."""
+    state: str
+    """`ok`, or `fault` for an implausible (unplugged, shorted) sensor."""
+    time_s: float
+    supply_v: float | None = None
+    rssi_dbm: float | None = None
+
+
+def convert(sample: SensorSample, spec: SensorSpec) -> SensorReading:
+    """One sample -> its reading. Counts, when sent, are converted with the spec's ADC."""
+    pin_v = sample.volts if sample.raw is None else adc_to_volts(sample.raw, spec)
+    v = sensor_volts(pin_v, spec)
+    ok = plausible(v, spec)
+    return SensorReading(
+        subfield=spec.subfield,
+        node=sample.node,
+        channel=sample.channel,
+        raw=sample.raw,
+        pin_v=pin_v,
+        sensor_v=v,
+        vwc_pct=vwc_from_volts(v, spec) if ok else None,
+        state="ok" if ok else "fault",
+        time_s=sample.time_s,
+        supply_v=sample.supply_v,
+        rssi_dbm=sample.rssi_dbm,
+    )
+
+
+def find_spec(sample: SensorSample, specs: Iterable[SensorSpec]) -> SensorSpec | None:
+    """The spec for a sample's node and channel; node matches by address or by name."""
+    node = sample.node.upper()
+    for spec in specs:
+        if spec.node.upper() == node and spec.channel.upper() == sample.channel.upper():
+            return spec
+    return None
+
+
+# --- alarm policy -----------------------------------------------------------------------
+
+STATES = ("unknown", "ok", "dry", "stale", "fault")
+
+
+@dataclass(frozen=True)
+class AlarmChange:
+    """A subfield's alarm state changed."""
+
+    subfield: str
+    previous: str
+    state: str
+    time_s: float
+    vwc_pct: float | None
+    """The reading that caused it; None for stale and fault."""
+
+
+@dataclass(frozen=True)
+class Health:
+    """The latest radio health figures seen from a sensor node."""
+
+    supply_v: float | None = None
+    rssi_dbm: float | None = None
+    time_s: float | None = None
+
+
+class AlarmTracker:
+    """The alarm state of one subfield, driven by its readings; times are arguments.
+
+    - dry: VWC under `threshold_pct` for `debounce` consecutive readings;
+    - cleared (ok) only when VWC rises above `threshold_pct + hysteresis_pct`;
+    - stale: `check(t)` finds no reading for more than `max_age_s`;
+    - fault: the volts are implausible (`vwc_pct` None, or outside `plausible_v`),
+      never dry. A subfield that was dry before a fault or stale spell goes back to
+      dry, without a new debounce, if its next reading is not above the clear level.
+    """
+
+    def __init__(
+        self,
+        policy: AlarmPolicy,
+        *,
+        subfield: str = "",
+        plausible_v: tuple[float, float] | None = None,
+    ) -> None:
+        if policy.debounce < 1:
+            raise InputError(f"alarm debounce must be at least 1, got {policy.debounce}")
+        self.policy = policy
+        self.subfield = subfield
+        self.plausible_v = plausible_v
+        self.state = "unknown"
+        """One of STATES."""
+        self.vwc_pct: float | None = None
+        """Latest usable VWC; None when stale, fault or unknown (never shown as current)."""
+        self.last_time_s: float | None = None
+        """When the latest reading, usable or not, arrived."""
+        self.health = Health()
+        self._under = 0
+        self._was_dry = False
+
+    @classmethod
+    def for_spec(cls, policy: AlarmPolicy, spec: SensorSpec) -> AlarmTracker:
+        return cls(
+            policy,
+            subfield=spec.subfield,
+            plausible_v=(spec.min_plausible_v, spec.max_plausible_v),
+        )
+
+    def update(
+        self,
+        vwc_pct: float | None,
+        sensor_v: float | None,
+        time_s: float,
+        *,
+        supply_v: float | None = None,
+        rssi_dbm: float | None = None,
+    ) -> AlarmChange | None:
+        """Take one reading; returns the change it caused, if any."""
+        self.last_time_s = time_s
+        if supply_v is not None or rssi_dbm is not None:
+            self.health = Health(
+                supply_v=supply_v if supply_v is not None else self.health.supply_v,
+                rssi_dbm=rssi_dbm if rssi_dbm is not None else self.health.rssi_dbm,
+                time_s=time_s,
+            )
+        lo_hi = self.plausible_v
+        fault = vwc_pct is None or (
+            lo_hi is not None and (sensor_v is None or not lo_hi[0] <= sensor_v <= lo_hi[1])
+        )
+        if fault:
+            self._under = 0
+            self.vwc_pct = None
+            return self._go("fault", time_s, None)
+        assert vwc_pct is not None
+        self.vwc_pct = vwc_pct
+        p = self.policy
+        if vwc_pct < p.threshold_pct:
+            self._under += 1
+        else:
+            self._under = 0
+        if self.state == "dry" or (self._was_dry and self.state in ("stale", "fault")):
+            new = "ok" if vwc_pct > p.threshold_pct + p.hysteresis_pct else "dry"
+        else:
+            new = "dry" if self._under >= p.debounce else "ok"
+        self._was_dry = new == "dry"
+        return self._go(new, time_s, vwc_pct)
+
+    def update_reading(self, reading: SensorReading) -> AlarmChange | None:
+        """`update` from a converted reading."""
+        return self.update(
+            reading.vwc_pct,
+            reading.sensor_v,
+            reading.time_s,
+            supply_v=reading.supply_v,
+            rssi_dbm=reading.rssi_dbm,
+        )
+
+    def check(self, time_s: float) -> AlarmChange | None:
+        """Mark the subfield stale when its latest reading is older than `max_age_s`."""
+        if self.last_time_s is None or self.state in ("unknown", "stale"):
+            return None
+        if time_s - self.last_time_s <= self.policy.max_age_s:
+            return None
+        self._under = 0
+        self.vwc_pct = None
+        return self._go("stale", time_s, None)
+
+    def age_s(self, time_s: float) -> float | None:
+        """Seconds since the latest reading, None before the first."""
+        return None if self.last_time_s is None else time_s - self.last_time_s
+
+    def _go(self, state: str, time_s: float, vwc_pct: float | None) -> AlarmChange | None:
+        if state == self.state:
+            return None
+        change = AlarmChange(self.subfield, self.state, state, time_s, vwc_pct)
+        self.state = state
+        return change
