@@ -179,6 +179,12 @@ def migrate(conn: sqlite3.Connection, target: int = SCHEMA_VERSION) -> int:
             # PRAGMA takes no parameters; the value is an int we computed.
             conn.execute(f"PRAGMA user_version = {version + 1}")
             conn.execute("COMMIT")
+        except sqlite3.Error as exc:
+            conn.execute("ROLLBACK")
+            raise StoreSchemaError(
+                f"database migration to schema version {version + 1} failed, the database is "
+                f"left at version {version}: {exc}"
+            ) from None
         except BaseException:
             conn.execute("ROLLBACK")
             raise
@@ -389,8 +395,9 @@ class Store:
         clock: Callable[[], float] = _time.time,
         synchronous: Literal["FULL", "NORMAL"] = "FULL",
     ) -> Store:
-        """Open (creating and migrating as needed) the database at `path`: a file, or a data
-        directory holding `fieldwatch.db`.
+        """Open (creating and migrating as needed) the database at `path`: a database file
+        (an existing file, or a new path with a suffix such as `.db`), or else a data directory
+        holding `fieldwatch.db`.
 
         `readonly=True` never creates or changes anything: a database at an older schema is
         migrated in a private in-memory copy. `clock` timestamps mission state changes made
@@ -398,7 +405,8 @@ class Store:
         it loses the last commits on a power cut.
         """
         p = Path(path)
-        if p.is_dir():
+        # An existing directory, or a new path without a suffix, is a data directory.
+        if p.is_dir() or (not p.exists() and not p.suffix):
             p = p / DB_NAME
         try:
             if readonly:
@@ -408,8 +416,18 @@ class Store:
                 conn = sqlite3.connect(
                     str(p), isolation_level=None, check_same_thread=False, timeout=5.0
                 )
-                cls._configure(conn, synchronous)
-                migrate(conn)
+                try:
+                    # Refuse a newer file before touching it (WAL mode rewrites its header).
+                    version = int(conn.execute("PRAGMA user_version").fetchone()[0])
+                    if version > SCHEMA_VERSION:
+                        raise _too_new(version)
+                    cls._configure(conn, synchronous)
+                    migrate(conn)
+                except BaseException:
+                    conn.close()
+                    raise
+        except sqlite3.OperationalError as exc:
+            raise StoreError(f"{p}: cannot open the database ({exc})") from None
         except sqlite3.DatabaseError as exc:
             raise StoreSchemaError(f"{p}: not a fieldwatch database ({exc})") from None
         except OSError as exc:
@@ -464,6 +482,12 @@ class Store:
         return int(self._conn.execute("PRAGMA user_version").fetchone()[0])
 
     @property
+    def synchronous(self) -> str:
+        """The connection's sync level: `FULL` (the default) or `NORMAL`."""
+        level = int(self._conn.execute("PRAGMA synchronous").fetchone()[0])
+        return {0: "OFF", 1: "NORMAL", 2: "FULL", 3: "EXTRA"}.get(level, str(level))
+
+    @property
     def journal_mode(self) -> str:
         return str(self._conn.execute("PRAGMA journal_mode").fetchone()[0]).lower()
 
@@ -515,6 +539,8 @@ class Store:
                     f"INSERT INTO readings ({_READING_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                     rows,
                 )
+            except sqlite3.IntegrityError as exc:
+                raise ValueError(f"reading batch rejected, nothing stored: {exc}") from None
             except sqlite3.Error as exc:
                 raise StoreError(f"{self.path}: cannot write ({exc})") from None
         return len(rows)
