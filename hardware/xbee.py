@@ -38,7 +38,8 @@ def checksum(frame_data: bytes) -> int:
     return 0xFF - (sum(frame_data) & 0xFF)
 
 
-def _escape(raw: bytes) -> bytes:
+def escape(raw: bytes) -> bytes:
+    """API mode 2 escaping of bytes that follow the start byte."""
     return _ESCAPE_RE.sub(lambda m: bytes((ESCAPE, m.group()[0] ^ 0x20)), raw)
 
 
@@ -52,7 +53,7 @@ def encode_frame(frame_data: bytes, *, escaped: bool) -> bytes:
     if not 0 < n <= 0xFFFF:
         raise ValueError(f"frame data must be 1..65535 bytes, got {n}")
     body = bytes((n >> 8, n & 0xFF)) + bytes(frame_data) + bytes((checksum(frame_data),))
-    return bytes((START,)) + (_escape(body) if escaped else body)
+    return bytes((START,)) + (escape(body) if escaped else body)
 
 
 class FrameDecoder:
