@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 from urllib.parse import quote
 
 import cv2
@@ -36,8 +36,8 @@ from core.errors import FieldwatchError, InputError
 from core.grid import Cell, Pose
 from core.motion import Rotate
 from core.paths import DB_NAME, FRAMES_DIR
+from core.sensors import AlarmChange, SensorReading
 
-ReadingState = Literal["ok", "dry", "stale", "fault", "unknown"]
 MissionState = Literal["queued", "running", "done", "aborted", "failed", "interrupted"]
 Verdict = Literal["confirmed", "false-alarm", "incomplete"]
 
@@ -141,10 +141,15 @@ MIGRATIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
         ),
     ),
     (
-        "radio link quality on readings; indexes for per-subfield and time-range queries",
+        "radio link quality on readings; why an inspection or viewpoint has no value; indexes",
         (
             "ALTER TABLE readings ADD COLUMN supply_v REAL",
             "ALTER TABLE readings ADD COLUMN rssi_dbm REAL",
+            "ALTER TABLE inspections ADD COLUMN threshold_pct REAL",
+            "ALTER TABLE inspections ADD COLUMN reason TEXT",
+            "ALTER TABLE viewpoints ADD COLUMN soil_fraction REAL",
+            "ALTER TABLE viewpoints ADD COLUMN in_range INTEGER NOT NULL DEFAULT 1",
+            "ALTER TABLE viewpoints ADD COLUMN reason TEXT",
             "CREATE INDEX readings_subfield_time ON readings (subfield, time)",
             "CREATE INDEX alarms_time ON alarms (time)",
             "CREATE INDEX missions_state ON missions (state)",
@@ -223,43 +228,36 @@ def parse_iso(text: str) -> float:
 # ---------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Reading:
-    """One converted sensor reading as stored (and as the engine hands it over)."""
+class ViewpointLike(Protocol):
+    """What `add_inspection` reads from each viewpoint (core.mission.ViewpointValue fits)."""
 
-    subfield: str
-    node: str
-    channel: str
-    raw: int | None
-    pin_v: float | None
-    """Voltage at the XBee pin."""
-    sensor_v: float | None
-    """Sensor output after undoing the divider."""
+    cell: Cell
     vwc_pct: float | None
-    state: ReadingState
-    time_s: float
-    """Engine clock time of arrival, epoch seconds."""
-    supply_v: float | None = None
-    rssi_dbm: float | None = None
-    id: int | None = None
-    """Row id once stored; None for a reading not stored yet."""
+    mean_gray: float | None
+    soil_fraction: float | None
+    in_range: bool
+    reason: str | None
 
 
-@dataclass(frozen=True)
-class Alarm:
-    """One transition of a subfield's alarm state."""
+class InspectionLike(Protocol):
+    """What `add_inspection` reads from a result (core.mission.InspectionResult fits)."""
 
+    mission: int | None
     subfield: str
-    from_state: str
-    to_state: str
-    vwc_pct: float | None
+    verdict: str
+    mean_vwc_pct: float | None
+    min_vwc_pct: float | None
+    max_vwc_pct: float | None
+    viewpoints: Sequence[ViewpointLike]
+    sensor_vwc_pct: float | None
     time_s: float
-    id: int | None = None
+    threshold_pct: float | None
+    reason: str | None
 
 
 @dataclass(frozen=True)
 class Mission:
-    """A trip of the robot to inspect one or more subfields."""
+    """A trip of the robot to inspect one or more subfields, as stored."""
 
     id: int
     subfields: tuple[str, ...]
@@ -271,7 +269,7 @@ class Mission:
 
 
 @dataclass(frozen=True)
-class Leg:
+class LegRecord:
     """One executed motion command of a mission and where it left the robot."""
 
     mission: int
@@ -288,19 +286,22 @@ class Leg:
 
 
 @dataclass(frozen=True)
-class ViewpointValue:
-    """The moisture seen from one viewpoint of an inspection."""
+class StoredViewpoint:
+    """What one viewpoint of a stored inspection saw, and its saved frame."""
 
     cell: Cell
     vwc_pct: float | None
     mean_gray: float | None
-    frame: Path | None = None
-    """The saved camera frame (PNG) when reading back; ignored when writing."""
+    soil_fraction: float | None
+    in_range: bool
+    reason: str | None
+    frame: Path | None
+    """The camera frame saved as PNG, None when there was none."""
 
 
 @dataclass(frozen=True)
-class Inspection:
-    """The result of inspecting one subfield."""
+class StoredInspection:
+    """An inspection result as stored, with its row id and frame files."""
 
     id: int
     mission: int | None
@@ -311,7 +312,9 @@ class Inspection:
     max_vwc_pct: float | None
     sensor_vwc_pct: float | None
     """The sensor reading that raised the alarm (or was current when asked)."""
-    viewpoints: tuple[ViewpointValue, ...]
+    threshold_pct: float | None
+    reason: str | None
+    viewpoints: tuple[StoredViewpoint, ...]
     time_s: float
 
 
@@ -345,7 +348,14 @@ def _num(x: float | None) -> float | None:
     return None if math.isnan(f) else f
 
 
-def _reading_row(r: Reading) -> tuple[Any, ...]:
+def _encode_png(frame: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(frame))
+    if not ok:
+        raise ValueError(f"frame of shape {frame.shape} / {frame.dtype} cannot be saved as PNG")
+    return data.tobytes()
+
+
+def _reading_row(r: SensorReading) -> tuple[Any, ...]:
     if r.state not in READING_STATES:
         raise ValueError(f"reading state {r.state!r}: expected one of {', '.join(READING_STATES)}")
     return (
@@ -521,14 +531,14 @@ class Store:
                 raise StoreError(f"{self.path}: cannot write ({exc})") from None
             return int(cur.lastrowid or 0)
 
-    def add_reading(self, reading: Reading) -> int:
+    def add_reading(self, reading: SensorReading) -> int:
         """Store one reading durably; returns its row id."""
         return self._write(
             f"INSERT INTO readings ({_READING_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
             _reading_row(reading),
         )
 
-    def add_readings(self, batch: Iterable[Reading]) -> int:
+    def add_readings(self, batch: Iterable[SensorReading]) -> int:
         """Store many readings in one transaction (all or none); returns how many."""
         rows = [_reading_row(r) for r in batch]
         if not rows:
@@ -545,18 +555,17 @@ class Store:
                 raise StoreError(f"{self.path}: cannot write ({exc})") from None
         return len(rows)
 
-    def add_alarm(
-        self,
-        subfield: str,
-        from_state: str,
-        to_state: str,
-        vwc_pct: float | None,
-        time: float,
-    ) -> int:
+    def add_alarm(self, change: AlarmChange) -> int:
         """Store one alarm transition (e.g. `ok` -> `dry`); returns its row id."""
         return self._write(
             "INSERT INTO alarms (time, subfield, from_state, to_state, vwc_pct) VALUES (?,?,?,?,?)",
-            (float(time), subfield, from_state, to_state, _num(vwc_pct)),
+            (
+                float(change.time_s),
+                change.subfield,
+                change.previous,
+                change.state,
+                _num(change.vwc_pct),
+            ),
         )
 
     def create_mission(
@@ -633,65 +642,63 @@ class Store:
         )
 
     def add_inspection(
-        self,
-        *,
-        mission: int | None,
-        subfield: str,
-        verdict: Verdict,
-        mean_vwc_pct: float | None,
-        min_vwc_pct: float | None,
-        max_vwc_pct: float | None,
-        sensor_vwc_pct: float | None,
-        viewpoints: Sequence[ViewpointValue],
-        frames: Sequence[np.ndarray | None] = (),
-        time: float,
+        self, result: InspectionLike, frames: Sequence[np.ndarray | None] = ()
     ) -> int:
-        """Store an inspection result and save its frames as PNG files in `frames/`
-        (`m<mission>-<subfield>-i<inspection>-v<viewpoint>.png`); returns the inspection id.
+        """Store an inspection result (a `core.mission.InspectionResult`) and save its frames
+        as PNG files in `frames/` (`m<mission>-<subfield>-i<inspection>-v<viewpoint>.png`);
+        returns the inspection id.
 
-        `frames` is empty or one entry per viewpoint (None where the camera gave nothing).
+        `frames` is empty or one BGR frame per viewpoint (None where the camera gave nothing).
         The files are written and synced before the row commits, so a stored row never
         points at a missing file (a crash in between leaves at most an unreferenced file).
         """
-        if verdict not in VERDICTS:
-            raise ValueError(f"verdict {verdict!r}: expected one of {', '.join(VERDICTS)}")
+        if result.verdict not in VERDICTS:
+            raise ValueError(f"verdict {result.verdict!r}: expected one of {', '.join(VERDICTS)}")
+        viewpoints = list(result.viewpoints)
         if frames and len(frames) != len(viewpoints):
             raise ValueError(f"{len(frames)} frames for {len(viewpoints)} viewpoints")
+        # Encode before taking the write lock: PNG compression is the slow part.
+        pngs = [None if f is None else _encode_png(f) for f in frames] or [None] * len(viewpoints)
         written: list[Path] = []
         try:
             with self._tx() as conn:
                 cur = conn.execute(
                     "INSERT INTO inspections (mission, subfield, verdict, mean_vwc_pct,"
-                    " min_vwc_pct, max_vwc_pct, sensor_vwc_pct, time) VALUES (?,?,?,?,?,?,?,?)",
+                    " min_vwc_pct, max_vwc_pct, sensor_vwc_pct, threshold_pct, reason, time)"
+                    " VALUES (?,?,?,?,?,?,?,?,?,?)",
                     (
-                        mission,
-                        subfield,
-                        verdict,
-                        _num(mean_vwc_pct),
-                        _num(min_vwc_pct),
-                        _num(max_vwc_pct),
-                        _num(sensor_vwc_pct),
-                        float(time),
+                        result.mission,
+                        result.subfield,
+                        result.verdict,
+                        _num(result.mean_vwc_pct),
+                        _num(result.min_vwc_pct),
+                        _num(result.max_vwc_pct),
+                        _num(result.sensor_vwc_pct),
+                        _num(getattr(result, "threshold_pct", None)),
+                        getattr(result, "reason", None),
+                        float(result.time_s),
                     ),
                 )
                 inspection = int(cur.lastrowid or 0)
-                for k, vp in enumerate(viewpoints):
-                    frame = frames[k] if frames else None
+                for k, (vp, png) in enumerate(zip(viewpoints, pngs, strict=True)):
                     name = None
-                    if frame is not None:
-                        name = self._frame_name(mission, subfield, inspection, k)
-                        self._save_png(self.frames_dir / name, frame)
+                    if png is not None:
+                        name = self._frame_name(result.mission, result.subfield, inspection, k)
+                        self._save_file(self.frames_dir / name, png)
                         written.append(self.frames_dir / name)
                     conn.execute(
                         "INSERT INTO viewpoints (inspection, idx, row, col, vwc_pct, mean_gray,"
-                        " frame) VALUES (?,?,?,?,?,?,?)",
+                        " soil_fraction, in_range, reason, frame) VALUES (?,?,?,?,?,?,?,?,?,?)",
                         (
                             inspection,
                             k,
                             int(vp.cell[0]),
                             int(vp.cell[1]),
                             _num(vp.vwc_pct),
-                            _num(vp.mean_gray),
+                            _num(getattr(vp, "mean_gray", None)),
+                            _num(getattr(vp, "soil_fraction", None)),
+                            int(bool(getattr(vp, "in_range", True))),
+                            getattr(vp, "reason", None),
                             None if name is None else f"{FRAMES_DIR}/{name}",
                         ),
                     )
@@ -709,15 +716,12 @@ class Store:
         s = _SAFE_NAME.sub("_", subfield) or "_"
         return f"m{m}-{s}-i{inspection:06d}-v{index + 1}.png"
 
-    def _save_png(self, path: Path, frame: np.ndarray) -> None:
-        ok, data = cv2.imencode(".png", np.ascontiguousarray(frame))
-        if not ok:
-            raise ValueError(f"frame of shape {frame.shape} / {frame.dtype} cannot be saved as PNG")
+    def _save_file(self, path: Path, data: bytes) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".part")
         try:
             with open(tmp, "wb") as f:
-                f.write(data.tobytes())
+                f.write(data)
                 if self._durable:
                     f.flush()
                     os.fsync(f.fileno())
@@ -781,27 +785,29 @@ class Store:
             return "", ()
         return f" WHERE {column} >= ?", (float(since),)
 
-    def iter_readings(self, since: float | None = None) -> Iterator[Reading]:
+    def iter_readings(self, since: float | None = None) -> Iterator[SensorReading]:
         """Readings at or after `since` (epoch s), oldest first, streamed."""
         where, params = self._since(since)
         cur = self._query(
-            f"SELECT {_READING_COLUMNS}, id FROM readings{where} ORDER BY time, id", params
+            f"SELECT {_READING_COLUMNS} FROM readings{where} ORDER BY time, id", params
         )
         for row in cur:
             yield _reading_from(row)
 
-    def readings(self, since: float | None = None, subfield: str | None = None) -> list[Reading]:
+    def readings(
+        self, since: float | None = None, subfield: str | None = None
+    ) -> list[SensorReading]:
         """Readings at or after `since` (epoch s), oldest first; optionally of one subfield."""
         if subfield is None:
             return list(self.iter_readings(since))
-        sql = f"SELECT {_READING_COLUMNS}, id FROM readings WHERE subfield = ?"
+        sql = f"SELECT {_READING_COLUMNS} FROM readings WHERE subfield = ?"
         params: tuple[Any, ...] = (subfield,)
         if since is not None:
             sql += " AND time >= ?"
             params += (float(since),)
         return [_reading_from(r) for r in self._query(sql + " ORDER BY time, id", params)]
 
-    def latest_readings(self) -> dict[str, Reading]:
+    def latest_readings(self) -> dict[str, SensorReading]:
         """The newest reading of each subfield (to restore the live state on restart)."""
         # Skip-scan over the (subfield, time) index: one probe per subfield, not a table scan.
         cur = self._query(
@@ -810,7 +816,7 @@ class Store:
                     UNION ALL
                     SELECT (SELECT min(subfield) FROM readings WHERE subfield > s)
                     FROM subs WHERE s IS NOT NULL)
-                SELECT {_READING_COLUMNS}, id FROM readings WHERE id IN (
+                SELECT {_READING_COLUMNS} FROM readings WHERE id IN (
                     SELECT (SELECT id FROM readings WHERE subfield = s
                             ORDER BY time DESC, id DESC LIMIT 1)
                     FROM subs WHERE s IS NOT NULL)
@@ -818,15 +824,15 @@ class Store:
         )
         return {r.subfield: r for r in map(_reading_from, cur)}
 
-    def alarms(self, since: float | None = None) -> list[Alarm]:
+    def alarms(self, since: float | None = None) -> list[AlarmChange]:
         """Alarm transitions at or after `since`, oldest first."""
         where, params = self._since(since)
         cur = self._query(
-            "SELECT subfield, from_state, to_state, vwc_pct, time, id FROM alarms"
+            "SELECT subfield, from_state, to_state, time, vwc_pct FROM alarms"
             f"{where} ORDER BY time, id",
             params,
         )
-        return [Alarm(r[0], r[1], r[2], r[3], r[4], r[5]) for r in cur]
+        return [AlarmChange(r[0], r[1], r[2], r[3], r[4]) for r in cur]
 
     def mission(self, mission_id: int) -> Mission:
         """One mission; `KeyError` when there is none with that id."""
@@ -857,7 +863,7 @@ class Store:
             sql += " WHERE " + " AND ".join(clauses)
         return [_mission_from(r) for r in self._query(sql + " ORDER BY id", params)]
 
-    def legs(self, mission: int) -> list[Leg]:
+    def legs(self, mission: int) -> list[LegRecord]:
         """The legs of one mission in order."""
         cur = self._query(
             "SELECT mission, idx, op, amount, done, completed, reason, x_mm, y_mm, heading_deg,"
@@ -865,7 +871,7 @@ class Store:
             (mission,),
         )
         return [
-            Leg(
+            LegRecord(
                 mission=r[0],
                 index=r[1],
                 op=r[2],
@@ -879,13 +885,16 @@ class Store:
             for r in cur
         ]
 
-    def inspections(self, since: float | None = None, limit: int | None = None) -> list[Inspection]:
+    def inspections(
+        self, since: float | None = None, limit: int | None = None
+    ) -> list[StoredInspection]:
         """Inspections at or after `since`, oldest first; with `limit`, only the newest
         `limit` of them (still oldest first)."""
         where, params = self._since(since)
         sql = (
             "SELECT id, mission, subfield, verdict, mean_vwc_pct, min_vwc_pct, max_vwc_pct,"
-            f" sensor_vwc_pct, time FROM inspections{where} ORDER BY time DESC, id DESC"
+            " sensor_vwc_pct, threshold_pct, reason, time"
+            f" FROM inspections{where} ORDER BY time DESC, id DESC"
         )
         if limit is not None:
             sql += " LIMIT ?"
@@ -895,20 +904,23 @@ class Store:
         if not heads:
             return []
         ids = [h[0] for h in heads]
-        vps: dict[int, list[ViewpointValue]] = {i: [] for i in ids}
+        vps: dict[int, list[StoredViewpoint]] = {i: [] for i in ids}
         # Chunked so a large export never exceeds SQLite's limit on bound parameters.
         for start in range(0, len(ids), 500):
             chunk = ids[start : start + 500]
             cur = self._query(
-                "SELECT inspection, row, col, vwc_pct, mean_gray, frame FROM viewpoints"
+                "SELECT inspection, row, col, vwc_pct, mean_gray, soil_fraction, in_range,"
+                " reason, frame FROM viewpoints"
                 f" WHERE inspection IN ({', '.join('?' * len(chunk))}) ORDER BY inspection, idx",
                 chunk,
             )
             for r in cur:
-                frame = None if r[5] is None else self.path.parent / r[5]
-                vps[r[0]].append(ViewpointValue((r[1], r[2]), r[3], r[4], frame))
+                frame = None if r[8] is None else self.path.parent / r[8]
+                vps[r[0]].append(
+                    StoredViewpoint((r[1], r[2]), r[3], r[4], r[5], bool(r[6]), r[7], frame)
+                )
         return [
-            Inspection(
+            StoredInspection(
                 id=h[0],
                 mission=h[1],
                 subfield=h[2],
@@ -917,8 +929,10 @@ class Store:
                 min_vwc_pct=h[5],
                 max_vwc_pct=h[6],
                 sensor_vwc_pct=h[7],
+                threshold_pct=h[8],
+                reason=h[9],
                 viewpoints=tuple(vps[h[0]]),
-                time_s=h[8],
+                time_s=h[10],
             )
             for h in heads
         ]
@@ -940,8 +954,8 @@ class Store:
         return list(self.iter_events(since, kind))
 
 
-def _reading_from(row: Sequence[Any]) -> Reading:
-    return Reading(
+def _reading_from(row: Sequence[Any]) -> SensorReading:
+    return SensorReading(
         subfield=row[0],
         node=row[1],
         channel=row[2],
@@ -953,7 +967,6 @@ def _reading_from(row: Sequence[Any]) -> Reading:
         time_s=row[8],
         supply_v=row[9],
         rssi_dbm=row[10],
-        id=row[11],
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import random
 import sqlite3
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -17,18 +18,48 @@ from core.errors import InputError
 from core.grid import Pose
 from core.motion import Forward, Rotate
 from core.paths import DB_NAME
+from core.sensors import AlarmChange, SensorReading
 from core.store import (
-    Reading,
     Store,
     StoreError,
     StoreSchemaError,
-    ViewpointValue,
     parse_iso,
     to_iso,
 )
 
 
-def reading(subfield: str = "S1", t: float = 1000.0, vwc: float | None = 30.0, **kw) -> Reading:
+@dataclass(frozen=True)
+class Viewpoint:
+    """The shape of core.mission.ViewpointValue, which is what the engine hands over."""
+
+    cell: tuple[int, int]
+    vwc_pct: float | None
+    mean_gray: float | None = None
+    soil_fraction: float | None = None
+    in_range: bool = True
+    reason: str | None = None
+
+
+@dataclass(frozen=True)
+class Result:
+    """The shape of core.mission.InspectionResult."""
+
+    mission: int | None
+    subfield: str
+    verdict: str
+    mean_vwc_pct: float | None
+    min_vwc_pct: float | None
+    max_vwc_pct: float | None
+    viewpoints: tuple[Viewpoint, ...]
+    sensor_vwc_pct: float | None
+    time_s: float
+    threshold_pct: float = 20.0
+    reason: str | None = None
+
+
+def reading(
+    subfield: str = "S1", t: float = 1000.0, vwc: float | None = 30.0, **kw
+) -> SensorReading:
     base = dict(
         subfield=subfield,
         node="0013A20040A1B2C3",
@@ -41,7 +72,7 @@ def reading(subfield: str = "S1", t: float = 1000.0, vwc: float | None = 30.0, *
         time_s=t,
     )
     base.update(kw)
-    return Reading(**base)
+    return SensorReading(**base)
 
 
 @pytest.fixture
@@ -78,9 +109,9 @@ def test_reading_round_trip_with_nulls_and_nan(store: Store) -> None:
     b = reading("S2", 11.0, float("nan"), state="fault", sensor_v=0.05)
     ida = store.add_reading(a)
     idb = store.add_reading(b)
+    assert idb == ida + 1
     got = store.readings()
-    assert [r.id for r in got] == [ida, idb]
-    assert got[0] == Reading(**{**a.__dict__, "id": ida})
+    assert got[0] == a
     assert got[1].vwc_pct is None  # NaN means "no value" and is stored as NULL
     assert got[1].state == "fault"
 
@@ -112,7 +143,7 @@ def test_latest_readings_matches_an_independent_scan(store: Store) -> None:
         for _ in range(3000)
     ]
     store.add_readings(batch)
-    expected: dict[str, Reading] = {}
+    expected: dict[str, SensorReading] = {}
     for r in batch:
         if r.subfield not in expected or r.time_s > expected[r.subfield].time_s:
             expected[r.subfield] = r
@@ -127,13 +158,13 @@ def test_latest_readings_on_an_empty_store(store: Store) -> None:
 
 
 def test_alarms_round_trip(store: Store) -> None:
-    store.add_alarm("S3", "ok", "dry", 17.5, 50.0)
-    store.add_alarm("S3", "dry", "ok", None, 60.0)
-    got = store.alarms()
-    assert [(a.from_state, a.to_state, a.vwc_pct, a.time_s) for a in got] == [
-        ("ok", "dry", 17.5, 50.0),
-        ("dry", "ok", None, 60.0),
+    changes = [
+        AlarmChange("S3", "ok", "dry", 50.0, 17.5),
+        AlarmChange("S3", "dry", "ok", 60.0, None),
     ]
+    for c in changes:
+        store.add_alarm(c)
+    assert store.alarms() == changes
     assert [a.time_s for a in store.alarms(since=55.0)] == [60.0]
 
 
@@ -200,23 +231,13 @@ def soil_frame(seed: int) -> np.ndarray:
 def test_inspection_with_frames_saved_losslessly_beside_the_database(store: Store) -> None:
     m = store.create_mission(["S2"], time=1.0)
     frames = [soil_frame(1), None, soil_frame(3)]
-    vps = [
-        ViewpointValue((10, 4), 14.0, 106.1),
-        ViewpointValue((11, 4), None, None),
-        ViewpointValue((12, 5), 16.5, 98.0),
-    ]
-    i = store.add_inspection(
-        mission=m,
-        subfield="S2",
-        verdict="confirmed",
-        mean_vwc_pct=15.25,
-        min_vwc_pct=14.0,
-        max_vwc_pct=16.5,
-        sensor_vwc_pct=15.3,
-        viewpoints=vps,
-        frames=frames,
-        time=2.0,
+    vps = (
+        Viewpoint((10, 4), 14.0, 106.1, 0.93),
+        Viewpoint((11, 4), None, None, None, True, "no frame"),
+        Viewpoint((12, 5), 16.5, 98.0, 0.71, False),
     )
+    result = Result(m, "S2", "confirmed", 15.25, 14.0, 16.5, vps, 15.3, 2.0, 20.0)
+    i = store.add_inspection(result, frames)
     (got,) = store.inspections()
     assert got.id == i and got.mission == m and got.verdict == "confirmed"
     assert (got.mean_vwc_pct, got.min_vwc_pct, got.max_vwc_pct, got.sensor_vwc_pct) == (
@@ -225,11 +246,11 @@ def test_inspection_with_frames_saved_losslessly_beside_the_database(store: Stor
         16.5,
         15.3,
     )
-    assert [(v.cell, v.vwc_pct, v.mean_gray) for v in got.viewpoints] == [
-        ((10, 4), 14.0, 106.1),
-        ((11, 4), None, None),
-        ((12, 5), 16.5, 98.0),
-    ]
+    assert got.threshold_pct == 20.0 and got.reason is None and got.time_s == 2.0
+    assert [
+        (v.cell, v.vwc_pct, v.mean_gray, v.soil_fraction, v.in_range, v.reason)
+        for v in got.viewpoints
+    ] == [(v.cell, v.vwc_pct, v.mean_gray, v.soil_fraction, v.in_range, v.reason) for v in vps]
     assert got.viewpoints[1].frame is None
     for k in (0, 2):
         path = got.viewpoints[k].frame
@@ -243,61 +264,44 @@ def test_inspection_with_frames_saved_losslessly_beside_the_database(store: Stor
 
 
 def test_a_rejected_inspection_leaves_no_row_and_no_file(store: Store) -> None:
+    orphan = Result(
+        12345, "S1", "false-alarm", 30.0, 29.0, 31.0, (Viewpoint((1, 1), 30.0),), 18.0, 1.0
+    )
     with pytest.raises(ValueError, match="FOREIGN KEY"):
-        store.add_inspection(
-            mission=12345,  # no such mission
-            subfield="S1",
-            verdict="false-alarm",
-            mean_vwc_pct=30.0,
-            min_vwc_pct=29.0,
-            max_vwc_pct=31.0,
-            sensor_vwc_pct=18.0,
-            viewpoints=[ViewpointValue((1, 1), 30.0, 90.0)],
-            frames=[soil_frame(0)],
-            time=1.0,
-        )
+        store.add_inspection(orphan, [soil_frame(0)])  # no mission 12345
     assert store.inspections() == []
     frames = store.path.parent / "frames"
     assert not frames.exists() or list(frames.iterdir()) == []
+    incomplete = Result(
+        None, "S1", "incomplete", None, None, None, (Viewpoint((1, 1), None),), 18.0, 1.0
+    )
     with pytest.raises(ValueError, match="frames for"):
-        store.add_inspection(
-            mission=None,
-            subfield="S1",
-            verdict="incomplete",
-            mean_vwc_pct=None,
-            min_vwc_pct=None,
-            max_vwc_pct=None,
-            sensor_vwc_pct=18.0,
-            viewpoints=[ViewpointValue((1, 1), None, None)],
-            frames=[None, None],
-            time=1.0,
-        )
+        store.add_inspection(incomplete, [None, None])
     with pytest.raises(ValueError, match="verdict"):
-        store.add_inspection(
-            mission=None,
-            subfield="S1",
-            verdict="maybe",  # type: ignore[arg-type]
-            mean_vwc_pct=None,
-            min_vwc_pct=None,
-            max_vwc_pct=None,
-            sensor_vwc_pct=None,
-            viewpoints=[],
-            time=1.0,
-        )
+        store.add_inspection(Result(None, "S1", "maybe", None, None, None, (), None, 1.0))
+    assert store.inspections() == []
+    store.add_inspection(incomplete)  # no frames at all is fine
+    (got,) = store.inspections()
+    assert got.mission is None and got.viewpoints[0].frame is None
+
+
+def test_the_engines_own_inspection_result_is_accepted(store: Store) -> None:
+    mission = pytest.importorskip("core.mission", exc_type=ImportError)
+    m = store.create_mission(["S4"], time=1.0)
+    vp = mission.ViewpointValue((3, 7), 22.0, 101.0, 0.8)
+    result = mission.InspectionResult(
+        m, "S4", "false-alarm", 22.0, 22.0, 22.0, (vp,), 18.5, 9.0, 20.0
+    )
+    store.add_inspection(result, [soil_frame(5)])
+    (got,) = store.inspections()
+    assert (got.subfield, got.verdict, got.sensor_vwc_pct) == ("S4", "false-alarm", 18.5)
+    assert got.viewpoints[0].cell == (3, 7) and got.viewpoints[0].frame is not None
 
 
 def test_inspections_since_and_limit_keep_the_newest(store: Store) -> None:
     for t in range(10):
         store.add_inspection(
-            mission=None,
-            subfield=f"S{t % 5 + 1}",
-            verdict="false-alarm",
-            mean_vwc_pct=float(t),
-            min_vwc_pct=None,
-            max_vwc_pct=None,
-            sensor_vwc_pct=None,
-            viewpoints=[],
-            time=float(t),
+            Result(None, f"S{t % 5 + 1}", "false-alarm", float(t), None, None, (), None, float(t))
         )
     assert [i.time_s for i in store.inspections(limit=3)] == [7.0, 8.0, 9.0]
     assert [i.time_s for i in store.inspections(since=6.0)] == [6.0, 7.0, 8.0, 9.0]

@@ -18,7 +18,8 @@ from core.store import Store
 WRITER = textwrap.dedent(
     """
     import sys
-    from core.store import Reading, Store
+    from core.sensors import SensorReading as Reading
+    from core.store import Store
 
     s = Store.open(sys.argv[1])
     done = s.create_mission(["S1"], time=1.0)
@@ -84,9 +85,9 @@ def test_sigkill_mid_stream_keeps_every_acknowledged_reading(tmp_path: Path) -> 
 
     with Store.open(tmp_path, clock=lambda: 1e6) as s:
         got = s.readings()
-        singles = {r.raw: r.id for r in got if r.subfield == "S1"}
-        for n, rid in acked_single.items():
-            assert singles.get(n) == rid, f"acknowledged reading {n} lost"
+        singles = {r.raw: r.time_s for r in got if r.subfield == "S1"}
+        for n in acked_single:
+            assert singles.get(n) == 10.0 + n, f"acknowledged reading {n} lost"
         batch_rows: dict[int, int] = {}
         for r in got:
             if r.subfield == "S2":

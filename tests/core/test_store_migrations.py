@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from core.paths import DB_NAME
-from core.store import MIGRATIONS, SCHEMA_VERSION, Reading, Store, StoreSchemaError
+from core.sensors import SensorReading
+from core.store import MIGRATIONS, SCHEMA_VERSION, Store, StoreSchemaError
 
 # The schema of version 1 exactly as it shipped, written out here rather than taken from the
 # code: if someone edits migration 1 instead of appending a new one, databases already in the
@@ -83,24 +84,25 @@ def test_v1_database_migrates_forward_with_data_intact(tmp_path: Path) -> None:
     with Store.open(tmp_path) as s:
         assert s.schema_version == SCHEMA_VERSION
         got = s.readings()
-        assert [(r.id, r.subfield, r.time_s, r.raw, r.vwc_pct, r.state) for r in got] == [
-            (1, "S1", 100.0, 500, 31.5, "ok"),
-            (3, "S2", 130.0, None, 30.0, "ok"),
-            (2, "S1", 160.0, 610, 18.0, "dry"),
+        assert [(r.subfield, r.time_s, r.raw, r.vwc_pct, r.state) for r in got] == [
+            ("S1", 100.0, 500, 31.5, "ok"),
+            ("S2", 130.0, None, 30.0, "ok"),
+            ("S1", 160.0, 610, 18.0, "dry"),
         ]
         assert all(r.supply_v is None and r.rssi_dbm is None for r in got)
-        assert {k: v.id for k, v in s.latest_readings().items()} == {"S1": 2, "S2": 3}
-        assert [(a.to_state, a.vwc_pct) for a in s.alarms()] == [("dry", 18.0)]
+        assert {k: v.time_s for k, v in s.latest_readings().items()} == {"S1": 160.0, "S2": 130.0}
+        assert [(a.previous, a.state, a.vwc_pct) for a in s.alarms()] == [("ok", "dry", 18.0)]
         m = s.mission(7)
         assert (m.subfields, m.state, m.ended_s) == (("S1",), "done", 200.0)
         assert s.legs(7)[0].pose is not None and s.legs(7)[0].pose.y_mm == 1300.0
         (insp,) = s.inspections()
         assert insp.verdict == "false-alarm" and insp.viewpoints[0].cell == (12, 8)
+        assert insp.threshold_pct is None and insp.viewpoints[0].in_range
         assert insp.viewpoints[0].frame == tmp_path / "frames" / "m000007-S1-i000001-v1.png"
         assert s.events()[0].payload == {"subfield": "S1", "state": "dry"}
         # New columns are usable at once, and ids continue after the old ones.
         new_id = s.add_reading(
-            Reading("S2", "NODE2", "AD2", 400, 0.5, 2.1, 25.0, "ok", 300.0, 3.3, -70.0)
+            SensorReading("S2", "NODE2", "AD2", 400, 0.5, 2.1, 25.0, "ok", 300.0, 3.3, -70.0)
         )
         assert new_id == 4
         assert s.create_mission(["S2"], time=301.0) == 8
