@@ -1,0 +1,1 @@
+"""Screens pushed over the dashboard: confirmation dialogs and the inspection history."""

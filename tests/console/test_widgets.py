@@ -1,0 +1,294 @@
+"""The console's pure parts: the state model and what each widget's text says, without an app."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from conftest import event, iso, snapshot
+
+from console.screens.history import history_row, viewpoint_detail, viewpoint_values
+from console.widgets.event_log import log_text
+from console.widgets.model import ConsoleState, Inspection, format_command, parse_time
+from console.widgets.robot import robot_text
+from console.widgets.sensors import BARS, format_age, sensor_cells, sparkline
+from console.widgets.status import clock_text, status_text
+
+
+def state_after(*messages: dict) -> ConsoleState:
+    s = ConsoleState()
+    s.apply(snapshot())
+    for m in messages:
+        s.apply(m)
+    return s
+
+
+def cells_text(state: ConsoleState, sid: str) -> list[str]:
+    return [c.plain.strip() for c in sensor_cells(state.subfields[sid], state.now_s)]
+
+
+# -- sparkline ---------------------------------------------------------------------------
+
+
+def test_sparkline_of_a_rising_series_rises_from_lowest_to_highest_bar() -> None:
+    points = [(float(t), 10.0 + t) for t in range(0, 100)]
+    line = sparkline(points, now_s=99.0, width=10, window_s=100.0)
+    assert len(line) == 10
+    levels = [BARS.index(ch) for ch in line]
+    assert levels == sorted(levels)
+    assert line[0] == BARS[0] and line[-1] == BARS[-1]
+
+
+def test_sparkline_shows_gaps_as_blanks_and_keeps_its_width() -> None:
+    # Readings in the first and last tenth of the window only.
+    points = [(0.0, 20.0), (1.0, 20.0), (99.0, 30.0)]
+    line = sparkline(points, now_s=100.0, width=10, window_s=100.0)
+    assert len(line) == 10
+    assert line[0] != " " and line[-1] != " "
+    assert line[1:-1] == " " * 8
+
+
+def test_sparkline_of_noise_within_the_min_span_stays_mid_height() -> None:
+    points = [(float(t), 25.0 + 0.2 * math.sin(t)) for t in range(60)]
+    line = sparkline(points, now_s=60.0, width=6, window_s=60.0, min_span=5.0)
+    assert set(line) <= set(BARS[2:6])
+
+
+def test_sparkline_drops_points_older_than_the_window() -> None:
+    old = [(float(t), 5.0) for t in range(0, 50)]
+    recent = [(float(t), 40.0) for t in range(950, 1000)]
+    line = sparkline(old + recent, now_s=1000.0, width=4, window_s=100.0)
+    # Only the recent plateau is inside the window: half the buckets empty, the rest flat.
+    assert line[:2] == "  " and len(set(line[2:])) == 1
+
+
+def test_sparkline_with_no_points_is_blank() -> None:
+    assert sparkline([], now_s=None, width=7) == " " * 7
+
+
+# -- small formatters --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("age", "text"),
+    [
+        (None, "—"),
+        (0.4, "0s"),
+        (59, "59s"),
+        (61, "1m"),
+        (3599, "59m"),
+        (7300, "2h"),
+        (200000, "2d"),
+    ],
+)
+def test_format_age(age: float | None, text: str) -> None:
+    assert format_age(age) == text
+
+
+def test_format_command_and_times() -> None:
+    assert format_command({"op": "forward", "mm": 250.0}) == "forward 250 mm"
+    assert format_command({"op": "rotate", "deg": -90.0}) == "rotate -90°"
+    assert format_command(None) is None
+    assert parse_time("2026-06-01T10:00:05.250Z") == pytest.approx(1780308005.25)
+    assert parse_time("garbage") is None
+    assert clock_text(parse_time("2026-06-01T10:00:05.250Z")) == "10:00:05"
+    assert clock_text(None) == "--:--:--"
+
+
+# -- the state model and the sensor rows -------------------------------------------------
+
+
+def test_snapshot_rows_show_current_values_and_hide_stale_ones() -> None:
+    s = state_after()
+    assert cells_text(s, "S1")[:5] == ["S1", "31.2", "2.41", "ok", "3s"]
+    # S2 is stale in the snapshot: no value, its age, and its last inspection.
+    s2 = cells_text(s, "S2")
+    assert s2[1] == "—" and s2[2] == "—" and s2[3] == "stale" and s2[4] == "6m"
+    assert s2[6] == "false-alarm 33.0%"
+
+
+def test_a_reading_that_goes_stale_is_never_shown_as_current() -> None:
+    s = state_after(
+        event("reading", 10, subfield="S1", vwc_pct=24.0, sensor_v=2.9, state="ok"),
+        event("alarm", 200, subfield="S1", state="stale", vwc_pct=None),
+        event("reading", 250, subfield="S2", vwc_pct=30.0, sensor_v=2.5, state="ok"),
+    )
+    row = cells_text(s, "S1")
+    assert row[1] == "—" and row[2] == "—" and row[3] == "stale"
+    # Age of S1's last reading is measured against the newest engine time (t=250).
+    assert row[4] == "4m"
+    assert cells_text(s, "S2")[1:4] == ["30.0", "2.50", "ok"]
+
+
+def test_a_reading_without_value_in_fault_state_shows_fault_not_a_number() -> None:
+    s = state_after(event("reading", 5, subfield="S1", vwc_pct=None, sensor_v=4.99, state="fault"))
+    row = cells_text(s, "S1")
+    assert row[1] == "—" and row[2] == "—" and row[3] == "fault"
+
+
+def test_dry_alarm_marks_the_subfield_and_logs_it() -> None:
+    s = state_after(event("alarm", 5, subfield="S1", state="dry", vwc_pct=17.9))
+    assert s.dry_subfields() == ["S1"]
+    assert s.subfields["S1"].alarm
+    assert [line.text for line in s.log] == ["S1 dry: alarm raised (17.9 %)"]
+    assert s.log[0].level == "warn"
+
+
+def test_mission_events_give_path_progress_and_driven_cells() -> None:
+    path = [[10, 7], [9, 7], [8, 7], [7, 7], [6, 7], [5, 7]]
+    s = state_after(
+        event("mission", 1, id=3, state="queued", subfields=["S1"]),
+        event("mission", 2, id=3, state="started", subfields=["S1"], path=path, legs=2),
+        event("mission", 2, id=3, state="leg", leg=1, legs=2, command={"op": "forward", "mm": 500}),
+        event(
+            "robot",
+            3,
+            state="driving",
+            cell=[9, 7],
+            pose={"x_mm": 750, "y_mm": 950, "heading_deg": 90},
+        ),
+        event(
+            "robot",
+            4,
+            state="driving",
+            cell=[8, 7],
+            pose={"x_mm": 750, "y_mm": 850, "heading_deg": 90},
+        ),
+        event(
+            "robot",
+            4.5,
+            state="driving",
+            cell=[8, 7],
+            pose={"x_mm": 750, "y_mm": 840, "heading_deg": 90},
+        ),
+    )
+    m = s.mission
+    assert m is not None and m.id == 3
+    assert m.path == tuple(map(tuple, path))
+    assert m.driven == ((9, 7), (8, 7))
+    # No viewpoints in the events: taken from the map's subfield.
+    assert m.viewpoints == ((5, 7),)
+    text = robot_text(s).plain
+    assert "driving" in text and "#3 S1" in text and "leg 1 of 2" in text
+    assert "forward 500 mm" in text and "750,840 mm" in text
+
+
+def test_finished_mission_leaves_no_path_and_the_verdict_reaches_the_row() -> None:
+    s = state_after(
+        event("mission", 2, id=3, state="started", subfields=["S1"], path=[[10, 7], [9, 7]]),
+        event(
+            "inspection",
+            20,
+            mission=3,
+            subfield="S1",
+            verdict="confirmed",
+            mean_vwc_pct=14.2,
+            min_vwc_pct=12.0,
+            max_vwc_pct=16.1,
+            sensor_vwc_pct=15.3,
+            viewpoints=[{"cell": [5, 7], "vwc_pct": 14.0, "mean_gray": 106.1}],
+        ),
+        event("mission", 30, id=3, state="finished", subfields=["S1"]),
+    )
+    assert s.mission is None
+    assert cells_text(s, "S1")[6] == "confirmed 14.2%"
+    assert [line.text for line in s.log][-2:] == [
+        "S1 inspected: confirmed 14.2 % (sensor 15.3 %)",
+        "mission #3 (S1) finished",
+    ]
+
+
+def test_snapshot_mid_mission_restores_path_and_driven() -> None:
+    snap = snapshot()
+    snap["robot"]["state"] = "driving"
+    snap["robot"]["mission"] = {
+        "id": 9,
+        "subfields": ["S2"],
+        "leg": 2,
+        "legs": 5,
+        "path": [[10, 7], [10, 8], [10, 9]],
+        "driven": [[10, 7], [10, 8]],
+        "viewpoints": [[5, 14]],
+    }
+    s = ConsoleState()
+    s.apply(snap)
+    assert s.mission is not None and s.mission.driven == ((10, 7), (10, 8))
+    assert "leg 2 of 5" in robot_text(s).plain
+
+
+def test_estop_and_links_in_the_robot_panel() -> None:
+    s = state_after(
+        event("robot", 5, state="estopped"),
+        event("link", 6, link="robot", state="down"),
+        event("state", 7, auto_dispatch=False),
+    )
+    text = robot_text(s).plain
+    assert "E-STOPPED" in text and "robot down" in text and "auto off" in text
+    assert [line.level for line in s.log] == ["error", "error", "info"]
+
+
+def test_malformed_messages_are_ignored() -> None:
+    s = state_after(
+        {"type": "event", "kind": "reading"},
+        {"type": "event", "kind": "mission", "id": "x"},
+        {"type": "nonsense"},
+        {"no": "type"},
+        event("robot", 5, pose="bad", cell=[1]),
+    )
+    assert cells_text(s, "S1")[1] == "31.2"
+    assert s.robot.pose is not None
+
+
+def test_take_changes_reports_rows_and_panels_once() -> None:
+    s = state_after()
+    s.take_changes()
+    s.apply(event("reading", 5, subfield="S2", vwc_pct=22.0, sensor_v=2.7, state="ok"))
+    dirty, rows, _logs, rebuilt = s.take_changes()
+    assert rows == {"S2"} and not rebuilt and "map" in dirty  # S2 went stale -> ok
+    assert s.take_changes() == (set(), set(), [], False)
+
+
+# -- history screen and log --------------------------------------------------------------
+
+
+def test_history_row_lists_every_viewpoint_value() -> None:
+    result = Inspection.from_message(
+        {
+            "time": iso(30),
+            "mission": 4,
+            "subfield": "S2",
+            "verdict": "false-alarm",
+            "mean_vwc_pct": 28.0,
+            "min_vwc_pct": 26.5,
+            "max_vwc_pct": 29.4,
+            "sensor_vwc_pct": 18.2,
+            "viewpoints": [
+                {"cell": [5, 14], "vwc_pct": 26.5, "mean_gray": 120.0},
+                {"cell": [2, 12], "vwc_pct": 28.1, "mean_gray": 117.5},
+                {"cell": [9, 12], "vwc_pct": 29.4, "mean_gray": 115.0},
+            ],
+        }
+    )
+    row = [c.plain for c in history_row(result)]
+    assert row == [
+        "10:00:30",
+        "#4",
+        "S2",
+        "false-alarm",
+        "28.0",
+        "26.5–29.4",
+        "18.2",
+        "26.5 28.1 29.4",
+    ]
+    assert viewpoint_values(result) == "26.5 28.1 29.4"
+    detail = viewpoint_detail(result)
+    assert "cell (2,12)  VWC 28.1 %  grey 117.5" in detail
+
+
+def test_status_and_log_lines() -> None:
+    assert "service unavailable — reconnecting" in status_text(False, "sock", None, 3).plain
+    assert "attempt 3" in status_text(False, "sock", None, 3).plain
+    ok = status_text(True, "attached to /run/fw.sock", parse_time(iso(5))).plain
+    assert "attached to /run/fw.sock" in ok and "10:00:05" in ok
+    s = state_after(event("fault", 5, source="robot", message="no acknowledgement"))
+    assert log_text(s.log[-1]).plain == "10:00:05 fault (robot): no acknowledgement"
