@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from core.errors import FieldNotFoundError, InputError
+from core.grid import Cell, FieldMap, Pose, Subfield
+from core.marker import find_robot
 
 
 @dataclass(frozen=True)
@@ -17,8 +25,487 @@ class AerialParams:
     min_white: float = 0.5
     """A cell is navigable when at least this fraction of its pixels is path (white)."""
     threshold: int | None = None
-    """Binary threshold on the blurred grey image; None means Otsu."""
+    """Binary threshold on the blurred (and flattened) grey image; None means Otsu."""
     mm_per_px: float = 5.0
     """Resolution of the rectified image."""
     dock_mm: tuple[float, float] | None = None
     """The robot's dock (x, y) in field mm; used as its pose when no marker is seen."""
+    dock_heading_deg: float = 90.0
+    """The robot's heading at the dock (90: facing the top of the map)."""
+    clearance_mm: float = 0.0
+    """Extra margin kept between the robot's footprint and anything not path."""
+    blur_mm: float = 5.0
+    """Sigma of the Gaussian blur before thresholding, in field mm (0: none)."""
+    flatten_mm: float = 500.0
+    """Radius over which uneven light is evened out before thresholding (0: off).
+
+    Must exceed the distance from the middle of the largest soil region to the path.
+    """
+    tape_ratio: float = 0.45
+    """Tape pixels are darker than this fraction of the brightest pixels near them."""
+    min_field_frac: float = 0.02
+    """The field must cover at least this fraction of the image."""
+    marker_id: int | None = None
+    """The robot's ArUco id (DICT_4X4_50); None takes the largest marker seen."""
+    marker_mm_per_px: float = 2.0
+    """Resolution of the rectified image the marker is looked for in."""
+
+
+@dataclass(frozen=True)
+class AerialAnalysis:
+    """A field map with the intermediate images it was built from (for checks and debugging)."""
+
+    map: FieldMap
+    rectified: np.ndarray
+    """BGR field image at `mm_per_px`, top-left inner corner at pixel (0, 0)."""
+    white: np.ndarray
+    """uint8 path mask (255 path) of `rectified`, with the robot's footprint painted in."""
+    threshold: float
+    """The binary threshold that was used (Otsu's or the given one)."""
+    homography: np.ndarray
+    """3x3 matrix taking source image pixels to field millimetres."""
+
+
+# The field is looked for on a copy whose long side is about this many pixels.
+_FIND_LONG_SIDE = 1400
+
+
+def build_field_map(image_bgr: np.ndarray, params: AerialParams = AerialParams()) -> FieldMap:
+    """The navigable grid, subfields, robot and dock seen in an aerial image of the field."""
+    return analyse_field(image_bgr, params).map
+
+
+def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) -> AerialAnalysis:
+    """`build_field_map` with its intermediate images."""
+    _check_params(params)
+    image = _as_bgr(image_bgr)
+    scale = max(1, round(max(image.shape[:2]) / _FIND_LONG_SIDE))
+    small = _downscale(image, scale)
+    corners_small = find_field_quad(small, params)
+    corners = (corners_small + 0.5) * scale - 0.5
+    corners = order_corners(corners, params.field_mm)
+
+    w_mm, h_mm = params.field_mm
+    cols = max(1, math.ceil(w_mm / params.cell_mm - 1e-9))
+    rows = max(1, math.ceil(h_mm / params.cell_mm - 1e-9))
+    mpp = params.mm_per_px
+    size = (round(cols * params.cell_mm / mpp), round(rows * params.cell_mm / mpp))
+    src, src_scale = _warp_source(image, small, scale, corners, params.field_mm, mpp)
+    rectified = _rectify(src, (corners + 0.5) / src_scale - 0.5, params.field_mm, mpp, size)
+
+    field_px = (min(size[0], round(w_mm / mpp)), min(size[1], round(h_mm / mpp)))
+    white, threshold = path_mask(rectified, params, field_px)
+
+    robot = _find_robot_pose(image, corners, params)
+    stand = robot
+    if stand is None and params.dock_mm is not None:
+        stand = Pose(params.dock_mm[0], params.dock_mm[1], params.dock_heading_deg)
+    if stand is not None:
+        # The robot (and its marker) hides the path under it: it stands on path.
+        centre = (round(stand.x_mm / mpp - 0.5), round(stand.y_mm / mpp - 0.5))
+        radius = round(params.robot_mm / 2.0 / mpp + 1.0)
+        cv2.circle(white, centre, radius, 255, -1)
+        white[field_px[1] :, :] = 0
+        white[:, field_px[0] :] = 0
+
+    navigable = navigable_cells(white, params, (rows, cols))
+    soil, subfields = find_subfields(white, navigable, params, field_px)
+    dock = _dock(navigable, params)
+    if robot is None and params.dock_mm is not None:
+        robot = Pose(params.dock_mm[0], params.dock_mm[1], params.dock_heading_deg)
+    fmap = FieldMap(
+        navigable=navigable,
+        cell_mm=float(params.cell_mm),
+        field_mm=(float(w_mm), float(h_mm)),
+        subfields=subfields,
+        soil=soil,
+        robot=robot,
+        dock=dock,
+        corners_px=corners,
+    )
+    homography = cv2.getPerspectiveTransform(
+        corners.astype(np.float32),
+        np.array([[0, 0], [w_mm, 0], [w_mm, h_mm], [0, h_mm]], np.float32),
+    )
+    return AerialAnalysis(fmap, rectified, white, threshold, homography)
+
+
+def _check_params(p: AerialParams) -> None:
+    w, h = p.field_mm
+    if not (w > 0 and h > 0 and math.isfinite(w) and math.isfinite(h)):
+        raise InputError(f"field size must be positive, got {w:g} x {h:g} mm")
+    if not p.mm_per_px > 0:
+        raise InputError(f"mm per pixel must be positive, got {p.mm_per_px:g}")
+    if not p.cell_mm >= p.mm_per_px:
+        raise InputError(
+            f"cell size {p.cell_mm:g} mm must be at least the {p.mm_per_px:g} mm of one pixel"
+        )
+    if not p.robot_mm >= 0:
+        raise InputError(f"robot diameter must not be negative, got {p.robot_mm:g} mm")
+    if not 0.0 <= p.min_white <= 1.0:
+        raise InputError(f"min white fraction must be within 0..1, got {p.min_white:g}")
+    if p.threshold is not None and not 0 <= p.threshold <= 255:
+        raise InputError(f"threshold must be within 0..255, got {p.threshold}")
+    if (w / p.mm_per_px) * (h / p.mm_per_px) > 64e6:
+        raise InputError(f"{p.mm_per_px:g} mm per pixel is too fine for a {w:g} x {h:g} mm field")
+
+
+def _as_bgr(image: np.ndarray) -> np.ndarray:
+    if not isinstance(image, np.ndarray) or image.size == 0 or image.dtype != np.uint8:
+        raise InputError("the aerial image must be a non-empty 8-bit image")
+    if image.ndim == 2:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    if image.ndim == 3 and image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    if image.ndim == 3 and image.shape[2] == 3:
+        return image
+    raise InputError(f"the aerial image has an unsupported shape {image.shape}")
+
+
+def _downscale(image: np.ndarray, scale: int) -> np.ndarray:
+    if scale == 1:
+        return image
+    h, w = image.shape[:2]
+    return cv2.resize(image, (w // scale, h // scale), interpolation=cv2.INTER_AREA)
+
+
+def find_field_quad(image_bgr: np.ndarray, params: AerialParams = AerialParams()) -> np.ndarray:
+    """(4, 2) image corners of the largest tape-enclosed quadrilateral (unordered, clockwise).
+
+    Raises `FieldNotFoundError` when no closed, four-sided taped region is in view.
+    """
+    h, w = image_bgr.shape[:2]
+    b, g, r = cv2.split(image_bgr)
+    value = cv2.GaussianBlur(cv2.max(cv2.max(b, g), r), (5, 5), 0)
+    dark = _dark_mask(value, params.tape_ratio)
+    dark = cv2.morphologyEx(dark, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    inside = cv2.bitwise_not(dark)
+    n, labels, stats, _centroids = cv2.connectedComponentsWithStats(inside, connectivity=4)
+    min_area = params.min_field_frac * h * w
+    x0, y0, bw, bh, area = (stats[:, i] for i in range(5))
+    enclosed = (x0 > 0) & (y0 > 0) & (x0 + bw < w) & (y0 + bh < h) & (area >= min_area)
+    enclosed[0] = enclosed[0] and bool(n > 1)  # label 0 is the tape itself
+    for k in np.argsort(-area):
+        if not enclosed[k] or k == 0:
+            continue
+        crop = (labels[y0[k] : y0[k] + bh[k], x0[k] : x0[k] + bw[k]] == k).astype(np.uint8)
+        quad = _quad_of_region(crop, float(area[k]))
+        if quad is not None:
+            return quad + np.array([x0[k], y0[k]], np.float64)
+    raise FieldNotFoundError(
+        "no field found: no closed region bounded by dark tape is fully in view "
+        "(check that the whole taped boundary is in the picture and darker than the soil)"
+    )
+
+
+def _dark_mask(value: np.ndarray, ratio: float) -> np.ndarray:
+    """Pixels darker than `ratio` of the brightest pixels around them (uneven light cancels)."""
+    h, w = value.shape
+    step = max(1, max(h, w) // 200)
+    tiny = cv2.resize(value, (max(1, w // step), max(1, h // step)), interpolation=cv2.INTER_AREA)
+    k = 2 * max(1, max(tiny.shape) // 24) + 1
+    local = cv2.dilate(tiny, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    local = cv2.GaussianBlur(local, (0, 0), k / 3.0)
+    local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR)
+    limit = cv2.multiply(local, ratio, dtype=cv2.CV_8U)
+    return cv2.compare(value, limit, cv2.CMP_LT)
+
+
+def _quad_of_region(mask: np.ndarray, area: float) -> np.ndarray | None:
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return None
+    contour = max(contours, key=cv2.contourArea)
+    # Clutter on the field touching the tape dents the region inwards; its hull does not.
+    hull = cv2.convexHull(contour)
+    perimeter = cv2.arcLength(hull, True)
+    approx = None
+    for eps in (0.01, 0.02, 0.03, 0.05, 0.08):
+        approx = cv2.approxPolyDP(hull, eps * perimeter, True)
+        if len(approx) <= 4:
+            break
+    if approx is None or len(approx) != 4:
+        return None
+    quad = approx.reshape(4, 2).astype(np.float64)
+    quad_area = abs(cv2.contourArea(quad.astype(np.float32)))
+    if quad_area <= 0 or area / quad_area < 0.6:
+        return None
+    refined = _refine_quad(quad, contour.reshape(-1, 2).astype(np.float64))
+    return refined if refined is not None else quad
+
+
+def _refine_quad(quad: np.ndarray, points: np.ndarray) -> np.ndarray | None:
+    """Corners from straight lines fitted to each side's boundary pixels (sub-pixel)."""
+    centre = quad.mean(axis=0)
+    lines = []
+    for i in range(4):
+        a, b = quad[i], quad[(i + 1) % 4]
+        length = float(np.linalg.norm(b - a))
+        d = (b - a) / length
+        n = np.array([-d[1], d[0]])
+        rel = points - a
+        t = rel @ d / length
+        off = rel @ n
+        tol = max(2.0, 0.01 * length)
+        sel = points[(t > 0.1) & (t < 0.9) & (np.abs(off) < tol)]
+        if len(sel) < 10:
+            return None
+        vx, vy, x, y = cv2.fitLine(sel.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+        direction = np.array([vx, vy], np.float64)
+        normal = np.array([-vy, vx], np.float64)
+        p = np.array([x, y], np.float64)
+        # Boundary pixel centres lie half a pixel inside the edge between field and tape.
+        if (p - centre) @ normal < 0:
+            normal = -normal
+        lines.append((p + 0.5 * normal, direction))
+    corners = []
+    for i in range(4):
+        p1, d1 = lines[i - 1]
+        p2, d2 = lines[i]
+        m = np.array([d1, -d2]).T
+        if abs(np.linalg.det(m)) < 1e-9:
+            return None
+        s, _t = np.linalg.solve(m, p2 - p1)
+        corners.append(p1 + s * d1)
+    out = np.array(corners)
+    if np.max(np.linalg.norm(out - quad, axis=1)) > 0.05 * np.linalg.norm(np.ptp(quad, axis=0)):
+        return None
+    return out
+
+
+def order_corners(quad: np.ndarray, field_mm: tuple[float, float]) -> np.ndarray:
+    """The quad's corners as the field's top-left, top-right, bottom-right, bottom-left.
+
+    Clockwise on screen; the first side is one of the pair whose length matches the
+    field's width, and of the candidates the one whose middle is highest in the image.
+    """
+    q = np.asarray(quad, np.float64).reshape(4, 2)
+    x, y = q[:, 0], q[:, 1]
+    if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:
+        q = q[::-1]
+    sides = np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1)
+    want = math.log(field_mm[0] / field_mm[1])
+    scores = []
+    for k in range(4):
+        horizontal = sides[k] + sides[(k + 2) % 4]
+        vertical = sides[(k + 1) % 4] + sides[(k + 3) % 4]
+        scores.append(abs(math.log(horizontal / vertical) - want))
+    best = min(scores)
+    candidates = [k for k in range(4) if scores[k] <= best + 0.05]
+    top = min(candidates, key=lambda k: q[k, 1] + q[(k + 1) % 4, 1])
+    return np.roll(q, -top, axis=0)
+
+
+def _warp_source(
+    image: np.ndarray,
+    small: np.ndarray,
+    scale: int,
+    corners: np.ndarray,
+    field_mm: tuple[float, float],
+    mm_per_px: float,
+) -> tuple[np.ndarray, int]:
+    """The reduced copy when it still resolves the rectified grid, else the full image."""
+    if scale == 1:
+        return image, 1
+    side_px = float(np.linalg.norm(corners[1] - corners[0])) / scale
+    if side_px / field_mm[0] >= 1.0 / mm_per_px:
+        return small, scale
+    return image, 1
+
+
+def _rectify(
+    image: np.ndarray,
+    corners: np.ndarray,
+    field_mm: tuple[float, float],
+    mm_per_px: float,
+    size: tuple[int, int],
+) -> np.ndarray:
+    w, h = field_mm[0] / mm_per_px, field_mm[1] / mm_per_px
+    # Pixel (0, 0) samples the field's first mm_per_px square: its centre is half a pixel in.
+    dst = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    m = cv2.getPerspectiveTransform(corners.astype(np.float32), dst.astype(np.float32))
+    return cv2.warpPerspective(
+        image, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+
+
+def path_mask(
+    rectified: np.ndarray, params: AerialParams, field_px: tuple[int, int]
+) -> tuple[np.ndarray, float]:
+    """uint8 mask (255 = path) of a rectified field image, and the threshold used.
+
+    Grey, Gaussian blur, light flattened, then Otsu's threshold (or the given one).
+    Pixels outside the field's `field_px` (width, height) are never path.
+    """
+    mpp = params.mm_per_px
+    grey = cv2.cvtColor(rectified, cv2.COLOR_BGR2GRAY)
+    if params.blur_mm > 0:
+        grey = cv2.GaussianBlur(grey, (0, 0), params.blur_mm / mpp)
+    if params.flatten_mm > 0:
+        grey = _flatten(grey, params.flatten_mm / mpp)
+    fw, fh = field_px
+    inner = grey[:fh, :fw]
+    if params.threshold is None:
+        threshold, _ = cv2.threshold(inner, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    else:
+        threshold = float(params.threshold)
+    _, white = cv2.threshold(grey, threshold, 255, cv2.THRESH_BINARY)
+    white[fh:, :] = 0
+    white[:, fw:] = 0
+    return white, float(threshold)
+
+
+def _flatten(grey: np.ndarray, radius_px: float) -> np.ndarray:
+    """Grey divided by the local white level, so uneven light no longer moves the threshold."""
+    h, w = grey.shape
+    step = max(1, int(radius_px // 12))
+    tiny = cv2.resize(grey, (max(1, w // step), max(1, h // step)), interpolation=cv2.INTER_AREA)
+    k = 2 * max(1, round(radius_px / step)) + 1
+    local = cv2.dilate(tiny, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    local = cv2.GaussianBlur(local, (0, 0), k / 4.0)
+    local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR)
+    local = cv2.max(local, 1)
+    return cv2.divide(grey, local, scale=220.0)
+
+
+def _cell_centres_px(shape: tuple[int, int], cell_px: float) -> tuple[np.ndarray, np.ndarray]:
+    rows, cols = shape
+    xs = ((np.arange(cols) + 0.5) * cell_px - 0.5).astype(np.float32)
+    ys = ((np.arange(rows) + 0.5) * cell_px - 0.5).astype(np.float32)
+    return np.meshgrid(xs, ys)
+
+
+def navigable_cells(white: np.ndarray, params: AerialParams, shape: tuple[int, int]) -> np.ndarray:
+    """(rows, cols) bool: enough path in the cell and the robot's disc fits on path around it.
+
+    The footprint is checked once for the whole image with a distance transform
+    (inflation as in a costmap), then sampled at the cell centres.
+    """
+    rows, cols = shape
+    mpp = params.mm_per_px
+    padded = cv2.copyMakeBorder(white, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    mx, my = _cell_centres_px(shape, params.cell_mm / mpp)
+    at_centre = cv2.remap(dist, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    # A pixel's distance is centre to centre; the edge of path lies half a pixel nearer.
+    fits = (at_centre - 0.5) * mpp >= params.robot_mm / 2.0 + params.clearance_mm
+    fraction = cv2.resize(
+        (white > 0).astype(np.float32), (cols, rows), interpolation=cv2.INTER_AREA
+    )
+    return fits & (fraction >= params.min_white - 1e-6) & (at_centre > 0)
+
+
+def find_subfields(
+    white: np.ndarray, navigable: np.ndarray, params: AerialParams, field_px: tuple[int, int]
+) -> tuple[np.ndarray, tuple[Subfield, ...]]:
+    """Per-cell soil labels and the subfields: connected soil regions bigger than a footprint."""
+    rows, cols = navigable.shape
+    mpp = params.mm_per_px
+    fw, fh = field_px
+    soil_px = np.zeros_like(white)
+    soil_px[:fh, :fw] = cv2.bitwise_not(white[:fh, :fw])
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(soil_px, connectivity=8)
+    min_area_mm2 = max(math.pi * (params.robot_mm / 2.0) ** 2, params.cell_mm**2)
+    keep = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] * mpp * mpp >= min_area_mm2]
+    # Centroids in cell units: cell (r, c) has its centre at (r, c).
+    cent = {
+        k: (
+            (centroids[k, 1] + 0.5) * mpp / params.cell_mm - 0.5,
+            (centroids[k, 0] + 0.5) * mpp / params.cell_mm - 0.5,
+        )
+        for k in keep
+    }
+    ordered = _reading_order(keep, cent, max(1.0, params.robot_mm / params.cell_mm))
+
+    soil = np.zeros((rows, cols), np.int16)
+    best = np.zeros((rows, cols), np.float32)
+    for new, k in enumerate(ordered, start=1):
+        frac = cv2.resize(
+            (labels == k).astype(np.float32), (cols, rows), interpolation=cv2.INTER_AREA
+        )
+        take = (frac > 0.5) & (frac > best)
+        soil[take] = new
+        best = np.maximum(best, frac)
+
+    cell_px = params.cell_mm / mpp
+    mx, my = _cell_centres_px((rows, cols), cell_px)
+    nav_r, nav_c = np.nonzero(navigable)
+    reach_px = params.robot_mm / mpp + 0.5
+    subfields = []
+    for new, k in enumerate(ordered, start=1):
+        x, y, bw, bh = (int(v) for v in stats[k, :4])
+        margin = math.ceil(reach_px + cell_px) + 1
+        x0, y0 = max(0, x - margin), max(0, y - margin)
+        x1, y1 = min(white.shape[1], x + bw + margin), min(white.shape[0], y + bh + margin)
+        px = mx[nav_r, nav_c]
+        py = my[nav_r, nav_c]
+        sel = (px >= x0) & (px <= x1 - 1) & (py >= y0) & (py <= y1 - 1)
+        views: tuple[Cell, ...] = ()
+        if np.any(sel):
+            crop = (labels[y0:y1, x0:x1] != k).astype(np.uint8)
+            dist = cv2.distanceTransform(crop, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            d = cv2.remap(
+                dist,
+                (px[sel] - x0).reshape(1, -1).astype(np.float32),
+                (py[sel] - y0).reshape(1, -1).astype(np.float32),
+                cv2.INTER_LINEAR,
+            ).ravel()
+            near = d - 0.5 <= params.robot_mm / mpp
+            views = tuple(
+                (int(r), int(c)) for r, c in zip(nav_r[sel][near], nav_c[sel][near], strict=True)
+            )
+        subfields.append(
+            Subfield(
+                id=f"S{new}",
+                cells=np.argwhere(soil == new).astype(np.int64),
+                centroid=(float(cent[k][0]), float(cent[k][1])),
+                viewpoints=views,
+            )
+        )
+    return soil, tuple(subfields)
+
+
+def _reading_order(
+    keys: list[int], centroid: dict[int, tuple[float, float]], line_cells: float
+) -> list[int]:
+    """Top to bottom in lines (within `line_cells` rows of a line's first), left to right."""
+    by_row = sorted(keys, key=lambda k: centroid[k])
+    lines: list[list[int]] = []
+    for k in by_row:
+        if lines and centroid[k][0] - centroid[lines[-1][0]][0] <= line_cells:
+            lines[-1].append(k)
+        else:
+            lines.append([k])
+    return [k for line in lines for k in sorted(line, key=lambda k: centroid[k][1])]
+
+
+def _find_robot_pose(image: np.ndarray, corners: np.ndarray, params: AerialParams) -> Pose | None:
+    mpp = params.marker_mm_per_px
+    w_mm, h_mm = params.field_mm
+    size = (max(1, round(w_mm / mpp)), max(1, round(h_mm / mpp)))
+    rect = _rectify(image, corners, params.field_mm, mpp, size)
+    pose = find_robot(rect, mpp, params.marker_id)
+    if pose is None or not (0 <= pose.x_mm < w_mm and 0 <= pose.y_mm < h_mm):
+        return None
+    return pose
+
+
+def _dock(navigable: np.ndarray, params: AerialParams) -> Cell | None:
+    """The configured dock's cell, else the navigable cell nearest the bottom edge's middle."""
+    rows, cols = navigable.shape
+    if params.dock_mm is not None:
+        x, y = params.dock_mm
+        cell = (math.floor(y / params.cell_mm), math.floor(x / params.cell_mm))
+        if not (0 <= cell[0] < rows and 0 <= cell[1] < cols):
+            raise InputError(f"dock at ({x:g}, {y:g}) mm is outside the field")
+        return cell
+    free = np.argwhere(navigable)
+    if len(free) == 0:
+        return None
+    centres = (free + 0.5) * params.cell_mm
+    target = np.array([params.field_mm[1], params.field_mm[0] / 2.0])
+    d2 = np.sum((centres - target) ** 2, axis=1)
+    # Ties (symmetric fields) go to the lowest, then leftmost cell: argmin is first-wins.
+    order = np.lexsort((free[:, 1], -free[:, 0], np.round(d2, 6)))
+    r, c = free[order[0]]
+    return (int(r), int(c))

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.errors import InputError
+
 Cell = tuple[int, int]
 
 
@@ -80,3 +82,140 @@ class FieldMap:
             if s.id == subfield_id:
                 return s
         raise KeyError(subfield_id)
+
+
+# One character per soil label in the JSON `soil` rows (docs/control-protocol.md).
+_SOIL_DIGITS = "0123456789abcdefghijklmnopqrstuvwxyz"
+_SOIL_OVERFLOW = "#"
+
+
+def soil_char(label: int) -> str:
+    """The `soil` character of subfield number `label`: `0` none, `1`..`9`, `a`..`z`, `#` beyond."""
+    return _SOIL_DIGITS[label] if 0 <= label < len(_SOIL_DIGITS) else _SOIL_OVERFLOW
+
+
+def _bool_rows(grid: np.ndarray) -> list[str]:
+    # One bytes translation per row keeps this O(cells) without a Python loop per cell.
+    table = np.frombuffer(b"01", dtype=np.uint8)
+    chars = table[grid.astype(np.uint8)]
+    return [row.tobytes().decode("ascii") for row in chars]
+
+
+def _soil_rows(soil: np.ndarray) -> list[str]:
+    table = np.frombuffer((_SOIL_DIGITS + _SOIL_OVERFLOW).encode("ascii"), dtype=np.uint8)
+    idx = np.where((soil >= 0) & (soil < len(_SOIL_DIGITS)), soil, len(_SOIL_DIGITS))
+    chars = table[idx.astype(np.intp)]
+    return [row.tobytes().decode("ascii") for row in chars]
+
+
+def _cell(value: object) -> Cell:
+    r, c = value  # type: ignore[misc]
+    return (int(r), int(c))
+
+
+def field_map_to_dict(fmap: FieldMap) -> dict:
+    """The `fieldwatch map --json` document of a field map (JSON-ready: lists, str, numbers)."""
+    rows, cols = fmap.shape
+    soil = fmap.soil if fmap.soil is not None else np.zeros((rows, cols), np.int16)
+    robot = None
+    if fmap.robot is not None:
+        robot = {
+            "cell": list(fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)),
+            "heading_deg": round(float(fmap.robot.heading_deg), 2),
+            "x_mm": round(float(fmap.robot.x_mm), 1),
+            "y_mm": round(float(fmap.robot.y_mm), 1),
+        }
+    corners = None
+    if fmap.corners_px is not None:
+        corners = [[round(float(x), 2), round(float(y), 2)] for x, y in fmap.corners_px]
+    return {
+        "rows": rows,
+        "cols": cols,
+        "cell_mm": float(fmap.cell_mm),
+        "field_mm": [float(fmap.field_mm[0]), float(fmap.field_mm[1])],
+        "navigable": _bool_rows(fmap.navigable),
+        "soil": _soil_rows(soil),
+        "subfields": [
+            {
+                "id": s.id,
+                "cells": [[int(r), int(c)] for r, c in np.asarray(s.cells).reshape(-1, 2)],
+                "n_cells": len(np.asarray(s.cells).reshape(-1, 2)),
+                "centroid": [round(float(s.centroid[0]), 3), round(float(s.centroid[1]), 3)],
+                "viewpoints": [[int(r), int(c)] for r, c in s.viewpoints],
+            }
+            for s in fmap.subfields
+        ],
+        "robot": robot,
+        "dock": list(fmap.dock) if fmap.dock is not None else None,
+        "sensors": {k: [int(v[0]), int(v[1])] for k, v in fmap.sensors.items()},
+        "corners_px": corners,
+    }
+
+
+def _rows_to_array(rows: list[str], lookup: np.ndarray, name: str) -> np.ndarray:
+    if not rows:
+        return np.zeros((0, 0), lookup.dtype)
+    width = len(rows[0])
+    if any(len(r) != width for r in rows):
+        raise InputError(f"map {name}: rows of unequal length")
+    raw = np.frombuffer("".join(rows).encode("ascii"), dtype=np.uint8).reshape(len(rows), width)
+    return lookup[raw]
+
+
+def field_map_from_dict(d: dict) -> FieldMap:
+    """The field map a `field_map_to_dict` document (or an engine snapshot's `map`) describes.
+
+    Subfield cells come from `cells` when present, else from the `soil` rows; sensors
+    from `sensors` or each subfield's `sensor`.
+    """
+    nav_lookup = np.zeros(256, bool)
+    nav_lookup[ord("1")] = True
+    navigable = _rows_to_array(list(d["navigable"]), nav_lookup, "navigable")
+    soil_lookup = np.zeros(256, np.int16)
+    for i, ch in enumerate(_SOIL_DIGITS):
+        soil_lookup[ord(ch)] = i
+    soil_lookup[ord(_SOIL_OVERFLOW)] = -1
+    soil = None
+    if d.get("soil") is not None:
+        soil = _rows_to_array(list(d["soil"]), soil_lookup, "soil")
+    sensors: dict[str, Cell] = {k: _cell(v) for k, v in (d.get("sensors") or {}).items()}
+    subfields = []
+    for k, s in enumerate(d.get("subfields") or (), start=1):
+        if s.get("cells") is not None:
+            cells = np.asarray(s["cells"], dtype=np.int64).reshape(-1, 2)
+        elif soil is not None:
+            cells = np.argwhere(soil == k).astype(np.int64)
+        else:
+            cells = np.zeros((0, 2), np.int64)
+        if s.get("sensor") is not None:
+            sensors.setdefault(s["id"], _cell(s["sensor"]))
+        subfields.append(
+            Subfield(
+                id=str(s["id"]),
+                cells=cells,
+                centroid=(float(s["centroid"][0]), float(s["centroid"][1])),
+                viewpoints=tuple(_cell(v) for v in s.get("viewpoints") or ()),
+            )
+        )
+    cell_mm = float(d["cell_mm"])
+    robot = None
+    if d.get("robot") is not None:
+        rd = d["robot"]
+        if "x_mm" in rd and "y_mm" in rd:
+            x, y = float(rd["x_mm"]), float(rd["y_mm"])
+        else:
+            r, c = _cell(rd["cell"])
+            x, y = (c + 0.5) * cell_mm, (r + 0.5) * cell_mm
+        robot = Pose(x, y, float(rd.get("heading_deg", 0.0)))
+    corners = d.get("corners_px")
+    return FieldMap(
+        navigable=navigable,
+        cell_mm=cell_mm,
+        field_mm=(float(d["field_mm"][0]), float(d["field_mm"][1])),
+        subfields=tuple(subfields),
+        soil=soil,
+        robot=robot,
+        dock=_cell(d["dock"]) if d.get("dock") is not None else None,
+        corners_px=np.asarray(corners, dtype=np.float64) if corners is not None else None,
+        sensors=sensors,
+    )
