@@ -225,7 +225,10 @@ class XBeeCoordinatorTwin:
         return self._master is not None
 
     def silence(self, on: bool = True) -> None:
-        """Stop (or resume) sending samples and answering, as a hung radio does."""
+        """Stop (or resume) sending samples and answering, as a hung radio does.
+
+        Explicit `send_samples()` calls send nothing either while silent.
+        """
         self._silent = on
 
     def inject_garbage(self, data: bytes) -> None:
@@ -244,6 +247,8 @@ class XBeeCoordinatorTwin:
             self.send_sample(router, t)
 
     def send_sample(self, router: SimRouter, t: float) -> None:
+        if self._silent:
+            return
         volts = {ch: self.source(router.node_id, ch, t) for ch in router.channels}
         if self.api_mode == 0:
             for ch in ANALOG_CHANNELS:
