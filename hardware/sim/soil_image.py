@@ -87,6 +87,20 @@ def _field(rng: np.random.Generator, w: int, h: int, cell: int) -> np.ndarray:
     return (big - float(big.mean())) / (std if std > 0 else 1.0)
 
 
+def _camera_noise(rng: np.random.Generator, shape: tuple[int, ...], sigma: float) -> np.ndarray:
+    """Zero-mean noise of standard deviation `sigma`: the sum of two uniform bytes (triangular).
+
+    Close enough to a sensor's noise for these tests, and several times faster to draw than
+    Gaussian noise, which matters at one frame per viewpoint.
+    """
+    count = int(np.prod(shape))
+    a = np.frombuffer(rng.bytes(count), np.uint8).reshape(shape)
+    b = np.frombuffer(rng.bytes(count), np.uint8).reshape(shape)
+    # Var of one uniform byte is (256^2 - 1) / 12; two of them: std 104.5.
+    scale = np.float32(sigma / math.sqrt(2 * (256**2 - 1) / 12))
+    return cv2.subtract(a, b, dtype=cv2.CV_16S).astype(np.float32) * scale
+
+
 def _hsv_bgr(h_deg: float, s: float, v: float) -> tuple[float, float, float]:
     r, g, b = colorsys.hsv_to_rgb((h_deg % 360.0) / 360.0, s, v)
     return (b * 255.0, g * 255.0, r * 255.0)
@@ -103,7 +117,7 @@ def _draw_clutter(
     h, w = labels.shape
     unit = min(w, h)
     total = w * h
-    for _ in range(400):
+    for _ in range(5000):
         if cv2.countNonZero(labels) >= target * total:
             break
         cx, cy = int(rng.integers(0, w)), int(rng.integers(0, h))
@@ -192,8 +206,8 @@ def render_soil(
     if clutter > 0:
         _draw_clutter(scene, labels, rng, clutter, card_px)
         # Plants and stones have a little texture of their own.
-        other = labels > 0
-        scene[other] *= (1.0 + 0.03 * grains[other])[:, None]
+        own = np.where(labels > 0, 1.0 + 0.03 * grains, 1.0).astype(np.float32)
+        scene *= own[:, :, None]
 
     # Deep shadows: irregular blobs with a narrow penumbra.
     illum = np.full((h, w), light, np.float32)
@@ -203,7 +217,8 @@ def render_soil(
         if card_px is not None:
             x0, y0, x1, y1 = card_px
             blobs[y0:y1, x0:x1] = -1e9
-        cut = float(np.quantile(blobs, 1.0 - shadows))
+        # A subsample gives the cut for the wanted area closely enough, and 16x faster.
+        cut = float(np.quantile(blobs[::4, ::4], 1.0 - shadows))
         shade = cv2.GaussianBlur((blobs > cut).astype(np.float32), (0, 0), 1.0)
         illum *= 1.0 - (1.0 - DEEP_SHADOW) * shade
         in_shadow = shade > 0.5
@@ -227,8 +242,9 @@ def render_soil(
     if blur > 0:
         frame = cv2.GaussianBlur(frame, (0, 0), blur)
     if noise > 0:
-        frame += rng.standard_normal(frame.shape, dtype=np.float32) * np.float32(noise)
-    out = np.clip(frame + 0.5, 0, 255).astype(np.uint8)
+        frame += _camera_noise(rng, frame.shape, noise)
+    # Saturating, rounding conversion, as a sensor's ADC clips.
+    out = cv2.convertScaleAbs(np.maximum(frame, 0.0, out=frame))
     soil_mask = (labels == 0) & ~in_shadow
     return SoilImage(
         frame=out, soil_mask=soil_mask, vwc_pct=float(vwc_pct), light=light, card_rect_px=card_px
