@@ -121,7 +121,7 @@ class FieldwatchApp(App[int]):
         self._inbox: deque[Message] = deque()
         self._attempt = 0
         self._status_dirty = True
-        self._closing = False
+        self._quitting = False
         self._next_id = 0
         self._bindings_key: Any = None
         self._ages_at = 0.0
@@ -131,7 +131,7 @@ class FieldwatchApp(App[int]):
         self._table = SensorsTable(id="sensors")
         self._map = FieldMapPanel(id="map")
         self._robot = RobotPanel(id="robot")
-        self._log = EventLog(id="log")
+        self._event_log = EventLog(id="log")
         self.applied = 0
         """Messages applied so far (for tests and the benchmark)."""
         self.ticks = 0
@@ -147,7 +147,7 @@ class FieldwatchApp(App[int]):
             yield self._map
             with Vertical(id="side"):
                 yield self._robot
-                yield self._log
+                yield self._event_log
         yield Footer(compact=True, show_command_palette=False)
 
     def on_mount(self) -> None:
@@ -155,7 +155,7 @@ class FieldwatchApp(App[int]):
         self._sensors_box.border_title = "Sensors"
         self._map.border_title = "Field map"
         self._robot.border_title = "Robot"
-        self._log.border_title = "Events"
+        self._event_log.border_title = "Events"
         self._table.focus()
         self.set_interval(self.options.tick_s, self._drain)
         if self._engine is not None:
@@ -182,7 +182,7 @@ class FieldwatchApp(App[int]):
 
     async def _connection_loop(self) -> None:
         await self._engine_ready.wait()
-        while not self._closing:
+        while not self._quitting:
             self._attempt += 1
             client = self._factory()
             try:
@@ -254,7 +254,7 @@ class FieldwatchApp(App[int]):
 
     def _drain(self) -> None:
         """Apply every queued message, then redraw what changed, once."""
-        if self._closing or not self._table.is_attached:
+        if self._quitting or not self._table.is_attached:
             return
         inbox = self._inbox
         n = len(inbox)
@@ -298,7 +298,7 @@ class FieldwatchApp(App[int]):
         if "robot" in dirty:
             self._robot.show(state)
         if logs:
-            self._log.add(logs)
+            self._event_log.add(logs)
         if n or self._status_dirty:
             self._status_dirty = False
             self._status.show(self.connected, self.options.target, state.now_s, self._attempt)
@@ -414,7 +414,7 @@ class FieldwatchApp(App[int]):
 
     async def action_quit(self) -> None:
         """Leave the console. An attached console only disconnects: the service keeps running."""
-        self._closing = True
+        self._quitting = True
         client, self._client = self._client, None
         if client is not None:
             await self._close_client(client)

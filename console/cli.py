@@ -51,8 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     run = getattr(args, "run", None)
     if run is None:
-        parser.print_help()
-        return 0
+        # `fieldwatch` alone is `fieldwatch console`: what a newcomer sees first.
+        args = parser.parse_args(["console"])
+        run = args.run
     try:
         return int(run(args) or 0)
     except InputError as exc:
