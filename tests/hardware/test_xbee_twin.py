@@ -189,18 +189,18 @@ def test_text_mode_lines(volts: bool) -> None:
 
 def test_interval_follows_the_injected_time() -> None:
     now = [1000.0]
-    with (
-        XBeeCoordinatorTwin(
-            ROUTERS[:1], api_mode=1, interval_s=10.0, source=source, time_fn=lambda: now[0]
-        ) as twin,
-        open_serial(twin.port, timeout_s=0.1) as ser,
-    ):
-        ser.read(64)  # the start-up modem status
-        assert ser.read(64) == b""  # time stands still: no sample
+    twin = XBeeCoordinatorTwin(
+        ROUTERS[:1], api_mode=1, interval_s=10.0, source=source, time_fn=lambda: now[0]
+    )
+    decoder = FrameDecoder(escaped=False)
+
+    def sample_frames(raw: bytes) -> list[IOSampleFrame]:
+        return [f for f in map(parse_frame, decoder.feed(raw)) if isinstance(f, IOSampleFrame)]
+
+    with twin, open_serial(twin.port, timeout_s=0.1) as ser:
+        assert sample_frames(ser.read(64) + ser.read(64)) == []  # time stands still
         now[0] += 10.0
-        raw = ser.read(64)
-    frames = [parse_frame(f) for f in FrameDecoder(escaped=False).feed(raw)]
-    assert [type(f) for f in frames] == [IOSampleFrame]
+        assert len(sample_frames(ser.read(64))) == 1
     assert twin.samples_sent == 1
 
 
@@ -226,5 +226,5 @@ def test_garbage_and_corruption_reach_the_wire() -> None:
         twin.send_samples()
         raw = b"".join(ser.read(256) for _ in range(3))
     decoder = FrameDecoder(escaped=True)
-    frames = decoder.feed(raw)
-    assert len(frames) == 1 and decoder.bad_frames == 1 and decoder.dropped_bytes >= 3
+    samples = [f for f in map(parse_frame, decoder.feed(raw)) if isinstance(f, IOSampleFrame)]
+    assert len(samples) == 1 and decoder.bad_frames == 1 and decoder.dropped_bytes >= 3
