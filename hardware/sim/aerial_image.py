@@ -108,17 +108,33 @@ class AerialTruth:
         """Distance of each (x, y) point to the path's centre line."""
         return _polyline_distance(np.asarray(xy_mm, np.float64), self.centre_line_mm)
 
-    def clearance_mm(self, xy_mm: np.ndarray) -> np.ndarray:
-        """How far each point is from anything that is not path (negative: not on path)."""
+    def _on_path(self, xy_mm: np.ndarray) -> np.ndarray:
         p = np.asarray(xy_mm, np.float64).reshape(-1, 2)
         w, h = self.field_mm
-        to_soil = self.path_mm / 2.0 - self.centre_line_distance_mm(p)
-        to_edge = np.min(np.stack([p[:, 0], w - p[:, 0], p[:, 1], h - p[:, 1]]), axis=0)
-        return np.minimum(to_soil, to_edge)
+        inside = (p[:, 0] > 0) & (p[:, 0] < w) & (p[:, 1] > 0) & (p[:, 1] < h)
+        return inside & (self.centre_line_distance_mm(p) < self.path_mm / 2.0)
 
     def path_mask(self, mm_per_px: float) -> np.ndarray:
         """bool raster of the true path; pixel (i, j) is centred at ((j, i) + 0.5) * mm_per_px."""
-        return self.clearance_mm(self._grid(mm_per_px)).reshape(self._shape(mm_per_px)) > 0
+        return self._on_path(self._grid(mm_per_px)).reshape(self._shape(mm_per_px))
+
+    def clearance_mm(self, xy_mm: np.ndarray, resolution_mm: float = 1.0) -> np.ndarray:
+        """Distance of each (x, y) point to the nearest point that is not path (0 off the path).
+
+        Measured on the true path rasterised at `resolution_mm`, so good to about that.
+        """
+        path = self.path_mask(resolution_mm).astype(np.uint8)
+        padded = cv2.copyMakeBorder(path, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+        dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        # Field mm -> padded pixel: divide, minus half a pixel, plus the one-pixel pad.
+        p = np.asarray(xy_mm, np.float64).reshape(-1, 2) / resolution_mm + 0.5
+        d = cv2.remap(
+            dist,
+            p[:, 0].reshape(1, -1).astype(np.float32),
+            p[:, 1].reshape(1, -1).astype(np.float32),
+            cv2.INTER_LINEAR,
+        ).ravel()
+        return np.maximum(0.0, (d - 0.5) * resolution_mm)
 
     def soil_labels(self, mm_per_px: float) -> np.ndarray:
         """int raster: 0 path, 1..5 the subfield (reading order) a soil pixel belongs to."""
@@ -130,7 +146,7 @@ class AerialTruth:
         inside = np.abs(p[:, 0] - cx) / (right[0] - cx) + np.abs(p[:, 1] - cy) / (bottom[1] - cy)
         quadrant = 1 + (p[:, 0] >= w / 2) + 3 * (p[:, 1] >= h / 2)
         labels = np.where(inside < 1.0, 3, quadrant).astype(np.int32)
-        labels[self.clearance_mm(p) > 0] = 0
+        labels[self._on_path(p)] = 0
         return labels.reshape(self._shape(mm_per_px))
 
     def _shape(self, mm_per_px: float) -> tuple[int, int]:
@@ -165,6 +181,24 @@ def centre_line(scene: AerialScene) -> np.ndarray:
     w, h = scene.field_mm
     i = scene.vertex_inset_mm
     return np.array([[w / 2, i], [w - i, h / 2], [w / 2, h - i], [i, h / 2]], np.float64)
+
+
+def pose_on_path(scene: AerialScene, fraction: float) -> Pose:
+    """A robot pose on the path's centre line, facing along it.
+
+    `fraction` runs once round the loop from the top vertex, clockwise on screen
+    (top -> right -> bottom -> left); the heading points the way it runs.
+    """
+    line = centre_line(scene)
+    seg = np.roll(line, -1, axis=0) - line
+    lengths = np.linalg.norm(seg, axis=1)
+    along = (fraction % 1.0) * float(lengths.sum())
+    k = int(np.searchsorted(np.cumsum(lengths), along, side="right"))
+    k = min(k, 3)
+    start = along - float(np.sum(lengths[:k]))
+    p = line[k] + seg[k] * (start / lengths[k])
+    heading = math.degrees(math.atan2(-seg[k][1], seg[k][0]))
+    return Pose(float(p[0]), float(p[1]), heading)
 
 
 def camera_homography(scene: AerialScene) -> np.ndarray:
@@ -215,23 +249,32 @@ class _Canvas:
         self.img[:] = fill
         if len(fill) == 1:
             self.img = self.img[:, :, 0]
-        # Anti-aliasing is only drawn on 8-bit images.
-        self.line = cv2.LINE_AA if dtype == np.uint8 else cv2.LINE_8
+        # OpenCV fills every pixel a shape touches (and its anti-aliasing ignores the
+        # sub-pixel shift), so shapes are drawn without it, shrunk by half a pixel.
+        self.half = 0.5 * mm_per_px
 
     def px(self, xy: np.ndarray) -> np.ndarray:
         q = (np.asarray(xy, np.float64) + self.origin) / self.mpp - 0.5
         return np.round(q * (1 << self.SHIFT)).astype(np.int32)
 
     def poly(self, xy: np.ndarray, colour: tuple[float, ...]) -> None:
-        cv2.fillPoly(self.img, [self.px(xy).reshape(-1, 1, 2)], colour, self.line, self.SHIFT)
+        """A convex polygon whose vertices already lie half a pixel inside the true shape."""
+        cv2.fillPoly(self.img, [self.px(xy).reshape(-1, 1, 2)], colour, cv2.LINE_8, self.SHIFT)
 
     def disc(self, xy: tuple[float, float], r_mm: float, colour: tuple[float, ...]) -> None:
         c = self.px(np.array(xy))
-        r = round(r_mm / self.mpp * (1 << self.SHIFT))
-        cv2.circle(self.img, (int(c[0]), int(c[1])), r, colour, -1, self.line, self.SHIFT)
+        r = round(max(0.0, r_mm - self.half) / self.mpp * (1 << self.SHIFT))
+        cv2.circle(self.img, (int(c[0]), int(c[1])), r, colour, -1, cv2.LINE_8, self.SHIFT)
 
     def rect(self, x0: float, y0: float, x1: float, y1: float, colour: tuple[float, ...]) -> None:
+        x0, y0, x1, y1 = x0 + self.half, y0 + self.half, x1 - self.half, y1 - self.half
         self.poly(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), colour)
+
+    def band(self, a: np.ndarray, b: np.ndarray, r_mm: float, colour: tuple[float, ...]) -> None:
+        """The points within r_mm of segment a-b, without its round ends."""
+        d = (b - a) / np.linalg.norm(b - a)
+        n = np.array([-d[1], d[0]]) * (r_mm - self.half)
+        self.poly(np.array([a + n, b + n, b - n, a - n]), colour)
 
     def to_field_mm(self) -> np.ndarray:
         """3x3 matrix taking this canvas's pixels to field millimetres."""
@@ -264,9 +307,7 @@ def _texture_gain(scene: AerialScene, rng: np.random.Generator, line: np.ndarray
 def _draw_path(canvas: _Canvas, scene: AerialScene, line: np.ndarray, colour: tuple) -> None:
     r = scene.path_mm / 2.0
     for a, b in zip(line, np.roll(line, -1, axis=0), strict=True):
-        d = (b - a) / np.linalg.norm(b - a)
-        n = np.array([-d[1], d[0]]) * r
-        canvas.poly(np.array([a + n, b + n, b - n, a - n]), colour)
+        canvas.band(a, b, r, colour)
     for v in line:
         canvas.disc((float(v[0]), float(v[1])), r, colour)
 
@@ -277,7 +318,9 @@ def _draw_marker(canvas: _Canvas, scene: AerialScene, pose: Pose) -> None:
     per_bit = 12
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
     marker = cv2.aruco.generateImageMarker(dictionary, scene.marker_id, 6 * per_bit, borderBits=1)
-    patch = cv2.copyMakeBorder(marker, per_bit, per_bit, per_bit, per_bit, cv2.BORDER_CONSTANT, 255)
+    patch = cv2.copyMakeBorder(
+        marker, per_bit, per_bit, per_bit, per_bit, cv2.BORDER_CONSTANT, value=255
+    )
     patch = cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
     n = patch.shape[0]
     h = math.radians(pose.heading_deg)
