@@ -7,10 +7,13 @@ the robot by (cos h, -sin h).
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
-from core.grid import Pose
+from core.grid import Cell, Pose
 
 
 @dataclass(frozen=True)
@@ -52,8 +55,84 @@ def apply(pose: Pose, command: Command) -> Pose:
     )
 
 
-def replay(pose: Pose, commands: list[Command]) -> Pose:
+def replay(pose: Pose, commands: Sequence[Command]) -> Pose:
     """The pose after executing a sequence of commands exactly."""
     for command in commands:
         pose = apply(pose, command)
     return pose
+
+
+# Turns and legs this small are rounding noise, never worth a command.
+_EPS_DEG = 1e-9
+_EPS_MM = 1e-9
+
+
+def heading_of(dr: float, dc: float) -> float:
+    """Heading (degrees) of a step of dr rows and dc columns; rows grow downwards."""
+    h = normalize_deg(math.degrees(math.atan2(-dr, dc)))
+    # Grid directions come out as whole degrees (or 45s); keep them exact for output.
+    r = round(h)
+    return float(r) if abs(h - r) < 1e-9 else h
+
+
+def path_to_commands(
+    path: Sequence[Cell],
+    start_heading_deg: float,
+    cell_mm: float,
+    max_leg_mm: float | None = None,
+) -> tuple[list[Command], float]:
+    """Rotate/Forward commands driving `path` cell centre to cell centre, and the final heading.
+
+    Consecutive cells may be any distance apart (smoothed waypoints). Collinear legs are
+    merged, turns of zero are dropped, and a leg longer than `max_leg_mm` is cut into
+    equal parts no longer than it, so the pose can be checked between them. Rotations
+    are signed, in (-180, 180], positive turning left (counter-clockwise seen from above).
+    """
+    if cell_mm <= 0:
+        raise ValueError(f"cell_mm must be positive, not {cell_mm}")
+    if max_leg_mm is not None and max_leg_mm <= 0:
+        raise ValueError(f"max_leg_mm must be positive, not {max_leg_mm}")
+    heading = normalize_deg(float(start_heading_deg))
+    legs: list[tuple[int, int, float]] = []  # (dr, dc) direction, length in cells
+    for (r0, c0), (r1, c1) in itertools.pairwise(path):
+        dr, dc = int(r1) - int(r0), int(c1) - int(c0)
+        if dr == 0 and dc == 0:
+            continue
+        length = math.hypot(dr, dc)
+        if legs:
+            pr, pc, plen = legs[-1]
+            # Same direction exactly: cross product zero and pointing the same way.
+            if pr * dc - pc * dr == 0 and pr * dr + pc * dc > 0:
+                legs[-1] = (pr, pc, plen + length)
+                continue
+        legs.append((dr, dc, length))
+    commands: list[Command] = []
+    for dr, dc, length in legs:
+        target = heading_of(dr, dc)
+        turn = normalize_deg(target - heading)
+        if abs(turn) > _EPS_DEG:
+            commands.append(Rotate(turn))
+        heading = target
+        mm = length * cell_mm
+        if mm <= _EPS_MM:
+            continue
+        parts = 1 if max_leg_mm is None else max(1, math.ceil(mm / max_leg_mm - 1e-9))
+        commands.extend(Forward(mm / parts) for _ in range(parts))
+    return commands, heading
+
+
+def command_to_dict(command: Command) -> dict[str, Any]:
+    """The JSON form of a command: {"op": "rotate", "deg": x} or {"op": "forward", "mm": x}."""
+    if isinstance(command, Rotate):
+        return {"op": "rotate", "deg": command.deg}
+    return {"op": "forward", "mm": command.mm}
+
+
+def command_from_dict(data: dict[str, Any]) -> Command:
+    """The command of its JSON form; ValueError for anything else."""
+    op = data.get("op") if isinstance(data, dict) else None
+    if op == "rotate" and isinstance(data.get("deg"), int | float):
+        return Rotate(float(data["deg"]))
+    if op == "forward" and isinstance(data.get("mm"), int | float):
+        return Forward(float(data["mm"]))
+    raise ValueError(f"not a motion command: {data!r}")
