@@ -69,7 +69,7 @@ class XBeeSensorFeed:
     def __init__(
         self,
         port_url: str,
-        mode: str = "api2",
+        mode: str = "api1",
         baudrate: int = 9600,
         clock: Callable[[], float] = time.monotonic,
         *,
