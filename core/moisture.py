@@ -117,26 +117,50 @@ def _rect_px(rect: tuple[float, float, float, float], w: int, h: int) -> tuple[i
     return x0, y0, max(x1, x0 + 1), max(y1, y0 + 1)
 
 
-def _in_box(hsv: np.ndarray, box: HsvBox, gain: float) -> np.ndarray:
-    # V bounds hold on the normalised frame; comparing raw V with bounds / gain is the same
-    # test without scaling the whole frame.
-    v_lo = min(255, math.ceil(box.v[0] / gain - 1e-9))
-    v_hi = 255 if box.v[1] >= 255 else min(255, math.floor(box.v[1] / gain + 1e-9))
-    h_lo, h_hi = box.h
-    if h_lo <= h_hi:
-        return cv2.inRange(hsv, (h_lo, box.s[0], v_lo), (h_hi, box.s[1], v_hi))
-    upper = cv2.inRange(hsv, (h_lo, box.s[0], v_lo), (179, box.s[1], v_hi))
-    lower = cv2.inRange(hsv, (0, box.s[0], v_lo), (h_hi, box.s[1], v_hi))
-    return cv2.bitwise_or(upper, lower)
+_BOXES = ("soil", "plants", "bright", "shadow")
+"""Bit i of a mask code says the pixel is inside box _BOXES[i]."""
+_SOIL_BITS = 0b0001
+_EXCLUDED_BITS = 0b1110
+
+
+def _box_luts(mask: MaskRanges, gain: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-channel lookup tables whose AND says, bit by bit, which boxes hold a pixel.
+
+    Three table lookups and two ANDs replace one 3-channel inRange per box (and two for a
+    box whose hue wraps through red).
+    """
+    levels = np.arange(256)
+    luts = [np.zeros(256, np.uint8) for _ in range(3)]
+    for bit, name in enumerate(_BOXES):
+        box: HsvBox = getattr(mask, name)
+        h_lo, h_hi = box.h
+        if h_lo <= h_hi:
+            in_h = (levels >= h_lo) & (levels <= h_hi)
+        else:
+            in_h = (levels >= h_lo) | (levels <= h_hi)
+        # V bounds hold on the normalised frame; comparing raw V with bounds / gain is the
+        # same test without scaling the whole frame.
+        v_lo = math.ceil(box.v[0] / gain - 1e-9)
+        v_hi = 255 if box.v[1] >= 255 else math.floor(box.v[1] / gain + 1e-9)
+        in_s = (levels >= box.s[0]) & (levels <= box.s[1])
+        in_v = (levels >= v_lo) & (levels <= v_hi)
+        for lut, inside in zip(luts, (in_h, in_s, in_v), strict=True):
+            lut[inside] |= np.uint8(1 << bit)
+    return luts[0], luts[1], luts[2]
 
 
 def _soil_mask(hsv: np.ndarray, mask: MaskRanges, gain: float) -> np.ndarray:
-    excluded = cv2.bitwise_or(_in_box(hsv, mask.plants, gain), _in_box(hsv, mask.bright, gain))
-    excluded = cv2.bitwise_or(excluded, _in_box(hsv, mask.shadow, gain))
+    lut_h, lut_s, lut_v = _box_luts(mask, gain)
+    h, s, v = cv2.split(hsv)
+    code = cv2.bitwise_and(cv2.LUT(h, lut_h), cv2.LUT(s, lut_s))
+    code = cv2.bitwise_and(code, cv2.LUT(v, lut_v))
+    soil = cv2.compare(cv2.bitwise_and(code, _SOIL_BITS), 0, cv2.CMP_NE)
+    excluded = cv2.compare(cv2.bitwise_and(code, _EXCLUDED_BITS), 0, cv2.CMP_NE)
     if mask.edge_px > 0:
         k = 2 * mask.edge_px + 1
         excluded = cv2.dilate(excluded, np.ones((k, k), np.uint8))
-    return cv2.bitwise_and(_in_box(hsv, mask.soil, gain), cv2.bitwise_not(excluded))
+    # Saturating: soil (255) minus excluded (255) is 0.
+    return cv2.subtract(soil, excluded)
 
 
 def _card_gain(gray: np.ndarray, profile: Profile) -> tuple[float | None, str | None, str | None]:

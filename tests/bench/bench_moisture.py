@@ -1,0 +1,87 @@
+"""Moisture benchmark: one frame estimated, beside a plain per-step OpenCV reference.
+
+The reference is the paper's steps written the straightforward way at full resolution:
+cvtColor to HSV, one inRange per mask box (two for the soil's hue wrapping through red),
+bitwise combination, cvtColor to grey, masked mean, polynomial. The project's `estimate`
+does the same work plus the frame checks (blank, overexposed) and the edge margin, on a
+frame area-averaged to at most 640 x 480, with lookup tables instead of inRange. Both run
+on the same generated frames in the same run; medians of several repeats are quoted.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from core.calibration import Profile, default_profile
+from core.moisture import estimate
+from hardware.sim.soil_image import render_soil
+
+REPEATS = 7
+CALLS = 15
+TARGET_MS = {(1920, 1080): 15.0, (640, 480): 3.0}
+
+
+def reference(frame: np.ndarray, p: Profile) -> float:
+    """The paper's steps, one OpenCV call each, full resolution."""
+    hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+    m = p.mask
+
+    def box(b: object) -> np.ndarray:
+        h, s, v = b.h, b.s, b.v  # type: ignore[attr-defined]
+        if h[0] <= h[1]:
+            return cv2.inRange(hsv, (h[0], s[0], v[0]), (h[1], s[1], v[1]))
+        return cv2.bitwise_or(
+            cv2.inRange(hsv, (h[0], s[0], v[0]), (179, s[1], v[1])),
+            cv2.inRange(hsv, (0, s[0], v[0]), (h[1], s[1], v[1])),
+        )
+
+    excluded = cv2.bitwise_or(cv2.bitwise_or(box(m.plants), box(m.bright)), box(m.shadow))
+    soil = cv2.bitwise_and(box(m.soil), cv2.bitwise_not(excluded))
+    gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    g = cv2.mean(gray, soil)[0]
+    lo, hi = p.gray_range
+    return float(np.polyval(p.coefficients, min(max(g, lo), hi)))
+
+
+def median_ms(fn: Callable[[], object]) -> float:
+    fn()
+    per_repeat = []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        for _ in range(CALLS):
+            fn()
+        per_repeat.append((time.perf_counter() - t0) / CALLS * 1e3)
+    return statistics.median(per_repeat)
+
+
+@pytest.mark.parametrize("size", [(1920, 1080), (640, 480)], ids=["1080p", "vga"])
+def test_moisture_estimate_speed(size: tuple[int, int]) -> None:
+    p = default_profile()
+    frame = render_soil(30.0, size=size, clutter=0.2, shadows=0.1, noise=3.0, seed=1).frame
+    ours = median_ms(lambda: estimate(frame, p))
+    ours_full = median_ms(lambda: estimate(frame, p, max_work_pixels=None))
+    ref = median_ms(lambda: reference(frame, p))
+    card_frame = render_soil(30.0, size=size, clutter=0.2, card=True, seed=1).frame
+    ours_card = median_ms(lambda: estimate(card_frame, replace(p, normalization="card")))
+    ours_light = median_ms(lambda: estimate(frame, replace(p, normalization="lightness")))
+    e, r = estimate(frame, p), reference(frame, p)
+    target = TARGET_MS[size]
+    w, h = size
+    print(
+        f"\nmoisture estimate {w}x{h}: {ours:.2f} ms (target < {target:g} ms)"
+        f" | full-resolution {ours_full:.2f} ms | plain per-step OpenCV reference {ref:.2f} ms"
+        f" | card {ours_card:.2f} ms | lightness {ours_light:.2f} ms"
+        f" | VWC {e.vwc_pct:.2f} % vs reference {r:.2f} %"
+    )
+    # Same answer as the plain steps (the margin at mask edges moves it a little) ...
+    assert e.vwc_pct == pytest.approx(r, abs=1.5)
+    # ... no slower than them, and inside the target with room for a noisy, shared machine.
+    assert ours < 1.5 * ref
+    assert ours < 1.5 * target
