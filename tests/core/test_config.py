@@ -388,3 +388,18 @@ def test_the_example_documents_every_key() -> None:
         "service": names(ServiceConfig),
     }
     assert documented == expected
+
+
+def test_the_configuration_doc_has_a_row_for_every_key() -> None:
+    text = (REPO / "docs" / "configuration.md").read_text(encoding="utf-8")
+    rows: dict[str, set[str]] = {}
+    section = ""
+    for line in text.splitlines():
+        m = re.match(r"^## `\[\[?(\w+)\]\]?`", line)
+        if m:
+            section = m.group(1)
+            rows[section] = set()
+        m = re.match(r"^\| `(\w+)` \|", line)
+        if m and section:
+            rows[section].add(m.group(1))
+    assert rows == _documented_keys(EXAMPLE.read_text(encoding="utf-8"))
