@@ -15,6 +15,14 @@ import serial.tools.list_ports
 
 from core.errors import DeviceError, InputError
 
+try:  # posix: pyserial's flush() lets termios.error (not an OSError) escape on a lost pty
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - Windows
+    _TermiosError = OSError
+
+# What a port raises when its device vanished, or when close() raced a blocked call.
+_IO_ERRORS = (serial.SerialException, OSError, _TermiosError, TypeError, AttributeError, ValueError)
+
 # USB vendor ids of the bridges XBee boards ship with: FTDI (Digi's XBIB-U, SparkFun
 # Explorer, XBee USB adapters) and Silicon Labs CP210x (some XBee 3 boards).
 _XBEE_BRIDGE_VIDS = frozenset({0x0403, 0x10C4})
@@ -237,7 +245,7 @@ class SerialLink:
             return b""
         try:
             return port.read(size)
-        except (serial.SerialException, OSError, TypeError, AttributeError, ValueError) as exc:
+        except _IO_ERRORS as exc:
             # Type/Attribute/ValueError: pyserial racing a close() from another thread.
             self._lost(port, exc)
             return b""
@@ -253,7 +261,7 @@ class SerialLink:
         try:
             waiting = port.in_waiting
             return first + (port.read(waiting) if waiting else b"")
-        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+        except _IO_ERRORS as exc:
             self._lost(port, exc)
             return first
 
@@ -271,7 +279,7 @@ class SerialLink:
                 port.flush()
             except serial.SerialTimeoutException as exc:
                 raise DeviceError(f"{self.url}: write timed out") from exc
-            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+            except _IO_ERRORS as exc:
                 self._lost(port, exc)
                 raise LinkDown(f"{self.url}: link down ({exc})") from exc
 
@@ -282,7 +290,7 @@ class SerialLink:
             return
         try:
             port.reset_input_buffer()
-        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+        except _IO_ERRORS as exc:
             self._lost(port, exc)
 
     def close(self) -> None:

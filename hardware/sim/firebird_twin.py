@@ -105,6 +105,7 @@ class FirebirdTwin:
         self._battery = float(battery_v)
         self._motion: _Motion | None = None
         self._buzzer = False
+        self._buzz_until = 0.0  # position protocol: BUZZ <ms> sounds until this sim time
         self._events: list[TwinEvent] = []
         self._rxbuf = bytearray()
         self._sim = 0.0
@@ -222,7 +223,10 @@ class FirebirdTwin:
 
     @property
     def buzzer(self) -> bool:
-        return self._buzzer
+        """Whether the buzzer sounds now."""
+        with self._lock:
+            self._advance()
+            return self._buzzer or self._sim < self._buzz_until
 
     @property
     def sim_s(self) -> float:
@@ -266,8 +270,13 @@ class FirebirdTwin:
             x = self._pose.x_mm + ground * math.cos(h)
             y = self._pose.y_mm - ground * math.sin(h)
             if self.blocked is not None and self.blocked(x, y):
-                # Pushing against the world: motors stall, encoders stop counting.
-                return
+                # Pushing against the world: it gets as far as the obstacle, then the
+                # motors stall and the encoders stop counting.
+                f = self._free_fraction(ground, h)
+                step *= f
+                x = self._pose.x_mm + ground * f * math.cos(h)
+                y = self._pose.y_mm - ground * f * math.sin(h)
+                finished = False
             self._pose = Pose(x, y, self._pose.heading_deg)
             wheel_mm = step
         else:
@@ -279,6 +288,20 @@ class FirebirdTwin:
         self._battery = max(0.0, self._battery - self.drain_v_per_m * wheel_mm / 1000.0)
         if finished:
             self._finish(None)
+
+    def _free_fraction(self, ground: float, h: float) -> float:
+        """How much of a straight step of `ground` mm along heading `h` is not blocked."""
+        assert self.blocked is not None
+        lo, hi = 0.0, 1.0
+        for _ in range(20):
+            mid = (lo + hi) / 2
+            x = self._pose.x_mm + ground * mid * math.cos(h)
+            y = self._pose.y_mm - ground * mid * math.sin(h)
+            if self.blocked(x, y):
+                hi = mid
+            else:
+                lo = mid
+        return lo
 
     def _begin(self, op: str, target: float | None) -> None:
         efficiency = 1.0
@@ -410,7 +433,7 @@ class FirebirdTwin:
                 self._send("ERR range")
                 return
             self._send("OK")
-            self._buzzer = value > 0
+            self._buzz_until = self._sim + value / 1000.0
         elif op in ("F", "B", "L", "R") and len(parts) == 2:
             value = _number(parts[1])
             limit = _MAX_MM if op in ("F", "B") else _MAX_DEG
