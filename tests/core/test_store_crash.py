@@ -80,6 +80,15 @@ def test_sigkill_mid_stream_keeps_every_acknowledged_reading(tmp_path: Path) -> 
         child.wait(timeout=30)
     assert child.returncode == -signal.SIGKILL
 
+    # A reader (fieldwatch export) straight after the crash, before any writer recovers the
+    # log, already sees everything acknowledged.
+    with Store.open(tmp_path, readonly=True) as r:
+        seen = {(x.subfield, x.raw, x.time_s) for x in r.readings()}
+    for n in acked_single:
+        assert ("S1", n, 10.0 + n) in seen
+    for n in acked_batches:
+        assert ("S2", n, 10.0 + n) in seen
+
     with sqlite3.connect(str(tmp_path / DB_NAME)) as c:
         assert c.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
 
