@@ -118,8 +118,8 @@ class FakeRobot:
 
     Forward moves advance in 10 mm steps at `speed_mm_s`, rotations in 5 deg steps at
     `spin_deg_s`; `stop()` / `estop()` end a move where it is. A forward step into a cell
-    of `obstacles` stalls. `scale` makes forward moves go further than commanded (wheel
-    slip), so dead reckoning drifts from the truth.
+    of `obstacles` stalls. `scale` / `turn_scale` make moves / turns go further than
+    commanded (wheel slip), so dead reckoning drifts from the truth.
     """
 
     def __init__(
@@ -133,6 +133,7 @@ class FakeRobot:
         battery_v: float = 12.0,
         drain_v_per_m: float = 0.0,
         scale: float = 1.0,
+        turn_scale: float = 1.0,
     ) -> None:
         self.clock = clock
         self.fmap = fmap
@@ -143,6 +144,7 @@ class FakeRobot:
         self.battery = battery_v
         self.drain_v_per_m = drain_v_per_m
         self.scale = scale
+        self.turn_scale = turn_scale
         self.obstacles: set[Cell] = set()
         self.dead_after: int | None = None
         """Moves accepted before the link dies (DeviceError from then on)."""
@@ -201,7 +203,7 @@ class FakeRobot:
                 reason = "estop" if self.estopped else "abort"
                 return MoveOutcome(command, done, False, reason)
             if isinstance(command, Rotate):
-                self.true_pose = apply(self.true_pose, Rotate(d))
+                self.true_pose = apply(self.true_pose, Rotate(d * self.turn_scale))
             else:
                 self.true_pose = apply(self.true_pose, Forward(d * self.scale))
                 self.battery -= self.drain_v_per_m * abs(d) / 1000.0
@@ -235,7 +237,7 @@ class FakeRobot:
 
 
 class FakeCamera:
-    """Renders the soil one cell in front of the robot's true pose at the test's moisture.
+    """Renders the soil `lookahead_mm` in front of the robot's true pose at the test's moisture.
 
     Facing the path instead of soil gives a frame of bare grey path with no soil in it.
     `fail` failures are raised first (DeviceError), then frames come.
@@ -247,13 +249,14 @@ class FakeCamera:
         self.fail = fail
         self.grabs = 0
         self.seen: list[str | None] = []
+        self.lookahead_mm = 75.0
 
     def facing(self) -> str | None:
         p = self.robot.true_pose
         h = math.radians(p.heading_deg)
         fmap = self.robot.fmap
-        x = p.x_mm + fmap.cell_mm * math.cos(h)
-        y = p.y_mm - fmap.cell_mm * math.sin(h)
+        x = p.x_mm + self.lookahead_mm * math.cos(h)
+        y = p.y_mm - self.lookahead_mm * math.sin(h)
         r, c = fmap.cell_at_mm(x, y)
         if not fmap.in_bounds((r, c)) or fmap.soil is None or fmap.soil[r, c] == 0:
             return None
@@ -301,13 +304,15 @@ def cells_visited(trace: list[Pose], fmap: FieldMap) -> set[Cell]:
     return {fmap.cell_at_mm(p.x_mm, p.y_mm) for p in trace}
 
 
-async def wait_for(pred: Callable[[], bool], clock: ManualClock, limit_s: float = 3600.0) -> None:
-    """Let virtual time run (in 0.1 s steps) until `pred()` holds; fail after `limit_s`."""
+async def wait_for(
+    pred: Callable[[], bool], clock: ManualClock, limit_s: float = 3600.0, step_s: float = 0.1
+) -> None:
+    """Let virtual time run (in `step_s` steps) until `pred()` holds; fail after `limit_s`."""
     t0 = clock.now()
     while not pred():
         if clock.now() - t0 > limit_s:
             raise AssertionError(f"condition not met within {limit_s} s of virtual time")
-        await clock.sleep(0.1)
+        await clock.sleep(step_s)
 
 
 # -- the fakes do what they say ----------------------------------------------------------------

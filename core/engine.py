@@ -1,0 +1,1452 @@
+"""The engine: one asyncio loop owning the live state, dispatching inspections, publishing events.
+
+Sensor samples come in through a `SensorFeed`, are converted, stored, run through the alarm
+policy and published. A dry alarm (or an operator) queues an inspection; the mission runner
+drives the robot along the planned legs, inspects each viewpoint with the camera and the
+moisture estimator, stores the verdict and brings the robot back to its dock. Commands
+arrive as protocol dicts (`handle`) or as method calls; e-stop goes straight to the robot.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import inspect
+import json
+import logging
+import math
+from collections import deque
+from collections.abc import AsyncIterator, Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from core import mission as missions
+from core.clock import Clock, SystemClock
+from core.devices import Camera, MoveOutcome, RobotLink, SensorFeed
+from core.errors import DeviceError, FieldwatchError, InputError, PlanError
+from core.events import (
+    ActiveMission,
+    AlarmEvent,
+    EngineState,
+    Event,
+    FaultEvent,
+    InspectionEvent,
+    LastInspection,
+    LinkEvent,
+    MapEvent,
+    Message,
+    MissionEvent,
+    MissionView,
+    ReadingEvent,
+    RobotEvent,
+    RobotView,
+    StateEvent,
+    SubfieldView,
+    inspection_fields,
+    snapshot_message,
+)
+from core.grid import Cell, FieldMap, Pose, field_map_to_dict
+from core.mission import InspectionResult, Leg, Stop, Trip, ViewpointValue
+from core.motion import Command, apply, normalize_deg
+from core.sensors import (
+    AlarmChange,
+    AlarmPolicy,
+    AlarmTracker,
+    SensorReading,
+    SensorSample,
+    SensorSpec,
+    convert,
+)
+
+log = logging.getLogger("fieldwatch.engine")
+
+MissionKind = Literal["inspect", "dock"]
+# Events kept in the store's event log; readings and poses have tables (or are too many).
+_STORED_KINDS = frozenset({"alarm", "mission", "inspection", "link", "fault", "state", "map"})
+_FINAL = frozenset({"done", "aborted", "failed", "interrupted"})
+
+
+@dataclass(frozen=True)
+class EngineSettings:
+    """How the engine behaves; the composition root fills it from the configuration."""
+
+    alarm: AlarmPolicy = field(default_factory=AlarmPolicy)
+    auto_dispatch: bool = True
+    cooldown_s: float = 6 * 3600.0
+    """After a false alarm, no automatic re-dispatch of that subfield for this long..."""
+    refall_margin_pct: float = 3.0
+    """...unless its sensor falls this much below the reading that raised the alarm."""
+    viewpoints: int = 3
+    """Viewpoints per inspected subfield; `quick` uses one."""
+    quick: bool = False
+    camera_timeout_s: float = 5.0
+    camera_retries: int = 2
+    """Further attempts after a failed grab, before the viewpoint counts as `no frame`."""
+    camera_retry_delay_s: float = 1.0
+    low_battery_v: float = 10.5
+    battery_poll_s: float = 60.0
+    heartbeat_s: float = 5.0
+    """Ping the robot this often while it is idle (0: never), to notice a dead link."""
+    max_leg_mm: float | None = 500.0
+    connectivity: int = 8
+    smooth: bool = True
+    max_replans: int = 8
+    """Per leg: stalls (or corrections after re-localising) before the stop is given up."""
+    relocalise_tolerance_mm: float = 20.0
+    relocalise_tolerance_deg: float = 8.0
+    """After a leg, a re-localised pose further than this from the stop (or from facing the
+    soil) gets a correcting leg."""
+    tick_s: float = 1.0
+    """Period of the housekeeping task (stale readings, cooldown expiry, battery, heartbeat)."""
+    history_step_s: float = 60.0
+    history_len: int = 240
+    subscriber_queue: int = 10_000
+    """Events a subscriber may have unread before it is dropped."""
+    batch_max: int = 2000
+    finished_kept: int = 20
+    """Finished missions listed in the snapshot."""
+    history_kept: int = 500
+    """Inspection results kept in memory for the `history` command when there is no store."""
+
+
+class Subscription:
+    """One subscriber's bounded event queue; an async iterator of event messages.
+
+    A subscriber that lets more than `maxsize` events pile up is dropped: its iteration
+    ends (after `dropped` is set) and the engine never waits for it.
+    """
+
+    _END: Any = object()
+
+    def __init__(self, maxsize: int, on_close: Callable[[Subscription], None]) -> None:
+        self.maxsize = maxsize
+        self._queue: asyncio.Queue[Any] = asyncio.Queue()
+        self._on_close = on_close
+        self.closed = False
+        self.dropped: str | None = None
+        """Why the engine dropped this subscription (None while open or closed by its owner)."""
+
+    def offer(self, message: Message) -> bool:
+        if self.closed:
+            return False
+        if self._queue.qsize() >= self.maxsize:
+            self._end(f"more than {self.maxsize} events unread")
+            return False
+        self._queue.put_nowait(message)
+        return True
+
+    def _end(self, dropped: str | None) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.dropped = dropped
+        while not self._queue.empty():
+            self._queue.get_nowait()
+        self._queue.put_nowait(self._END)
+        self._on_close(self)
+
+    def close(self) -> None:
+        """Stop receiving events."""
+        self._end(None)
+
+    def pending(self) -> int:
+        return self._queue.qsize()
+
+    async def get(self) -> Message:
+        """The next event; raises `EOFError` when the subscription has ended."""
+        item = await self._queue.get()
+        if item is self._END:
+            self._queue.put_nowait(self._END)
+            raise EOFError(self.dropped or "subscription closed")
+        return item
+
+    def __aiter__(self) -> AsyncIterator[Message]:
+        return self
+
+    async def __anext__(self) -> Message:
+        try:
+            return await self.get()
+        except EOFError:
+            raise StopAsyncIteration from None
+
+
+@dataclass
+class _Sub:
+    """The engine's live view of one subfield (mutable, private to the engine)."""
+
+    id: str
+    tracker: AlarmTracker
+    node: str | None = None
+    sensor_v: float | None = None
+    history: deque[tuple[float, float]] = field(default_factory=deque)
+    cooldown_until: float | None = None
+    cooldown_ref: float | None = None
+    dispatched: bool = False
+    """An inspection was dispatched automatically in the current dry spell."""
+    raised_by: float | None = None
+    """The sensor VWC that raised the pending inspection."""
+    last: InspectionResult | None = None
+
+
+@dataclass
+class _Mission:
+    id: int
+    subfields: list[str]
+    kind: MissionKind = "inspect"
+    state: str = "queued"
+    reason: str | None = None
+    quick: bool = False
+    leg: int = 0
+    legs: int = 0
+    path: tuple[Cell, ...] = ()
+    viewpoints: tuple[Cell, ...] = ()
+    driven: list[Cell] = field(default_factory=list)
+    done_subfields: set[str] = field(default_factory=set)
+
+
+class _Stopped(Exception):
+    """The running trip must end now (abort, e-stop, link lost)."""
+
+    def __init__(self, state: str, reason: str) -> None:
+        super().__init__(reason)
+        self.state = state
+        self.reason = reason
+
+
+MaybeAwaitable = Any
+
+
+class Engine:
+    """The live system: readings, alarms, missions, robot; commands in, events out."""
+
+    def __init__(
+        self,
+        fmap: FieldMap,
+        *,
+        sensors: Sequence[SensorSpec],
+        robot: RobotLink,
+        feed: SensorFeed | None = None,
+        camera: Camera | None = None,
+        store: Any = None,
+        clock: Clock | None = None,
+        settings: EngineSettings = EngineSettings(),
+        estimator: Callable[[np.ndarray], Any] | None = None,
+        localise: Callable[[], MaybeAwaitable] | None = None,
+        report: Callable[[InspectionResult], MaybeAwaitable] | None = None,
+        map_source: Callable[[], MaybeAwaitable] | None = None,
+    ) -> None:
+        """`store` is a `core.store.Store` (or None for no persistence). `estimator` maps a BGR
+        frame to a `core.moisture.MoistureEstimate` (default: the shipped calibration).
+        `localise` returns the robot's Pose seen from above, or None (sync or async);
+        `report` gets each inspection result (e.g. to send it over the radio);
+        `map_source` returns a fresh FieldMap for `refresh_map`."""
+        self._fmap = fmap
+        self._map_block = field_map_to_dict(fmap)
+        self._robot = robot
+        self._feed = feed
+        self._camera = camera
+        self._store = store
+        self._clock: Clock = clock or SystemClock()
+        self.settings = settings
+        self._estimator = estimator or _default_estimator()
+        self._localise = localise
+        self._report = report
+        self._map_source = map_source
+        self._specs = tuple(sensors)
+        self._spec_by_key: dict[tuple[str, str], SensorSpec] = {
+            (s.node.upper(), s.channel.upper()): s for s in self._specs
+        }
+        known = {s.id for s in fmap.subfields}
+        self._subs: dict[str, _Sub] = {}
+        for sid in [s.id for s in fmap.subfields] + [s.subfield for s in self._specs]:
+            if sid not in self._subs:
+                self._subs[sid] = _Sub(sid, AlarmTracker(settings.alarm, subfield=sid))
+        for spec in self._specs:
+            self._subs[spec.subfield].tracker = AlarmTracker.for_spec(settings.alarm, spec)
+            self._subs[spec.subfield].node = spec.node
+        self._unmapped = {s.subfield for s in self._specs} - known
+        self._auto = settings.auto_dispatch
+        self._links: dict[str, str] = {"sensors": "unknown", "robot": "unknown"}
+        self._robot_state = "idle"
+        self._pose: Pose = _safe_pose(robot) or _dock_pose(fmap)
+        self._battery: float | None = None
+        self._command: Command | None = None
+        self._missions: dict[int, _Mission] = {}
+        self._queue: deque[int] = deque()
+        self._current: _Mission | None = None
+        self._finished: deque[int] = deque()
+        self._history: deque[InspectionResult] = deque(maxlen=settings.history_kept)
+        self._local_ids = 0
+        self._subscribers: list[Subscription] = []
+        self._pending: list[SensorReading] = []
+        self._pending_flag = asyncio.Event()
+        self._wake_runner = asyncio.Event()
+        self._stop_reason: _Stopped | None = None
+        self._estopped = False
+        self._robot_lock = asyncio.Lock()
+        self._tasks: list[asyncio.Task[Any]] = []
+        self._unknown_nodes: set[tuple[str, str]] = set()
+        self._last_battery_poll = -math.inf
+        self._last_heartbeat = -math.inf
+        self._low_battery_warned = False
+        self._started = False
+        self.readings_total = 0
+        """Readings accepted since start (for monitoring and benchmarks)."""
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Stop the robot, settle what a crash left behind, then start the engine's tasks."""
+        if self._started:
+            return
+        self._started = True
+        # Before anything else can move: whatever the robot was doing when we died, it stops.
+        try:
+            await self._robot.stop()
+            self._set_link("robot", "up")
+        except DeviceError as exc:
+            self._set_link("robot", "down")
+            self._fault("robot", f"could not stop the robot at start: {exc}")
+        if self._store is not None:
+            now = self._clock.now()
+            for mid in self._store_call("mark_interrupted", now) or []:
+                self._publish(MissionEvent(now, int(mid), "interrupted", reason="engine restarted"))
+            self._restore_inspections()
+        for sid in sorted(self._unmapped):
+            self._fault("config", f"sensor of {sid} watches a subfield the map does not have")
+        await self._locate()
+        await self._poll_battery()
+        self._tasks = [
+            asyncio.create_task(self._flusher(), name="engine flusher"),
+            asyncio.create_task(self._runner(), name="engine missions"),
+            asyncio.create_task(self._ticker(), name="engine ticker"),
+        ]
+        if self._feed is not None:
+            self._tasks.append(asyncio.create_task(self._consume(), name="engine feed"))
+
+    async def stop(self) -> None:
+        """Stop the robot and the engine's tasks; pending readings are stored first."""
+        self._stop_reason = self._stop_reason or _Stopped("aborted", "engine stopped")
+        with contextlib.suppress(DeviceError):
+            await self._robot.stop()
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks = []
+        self._flush()
+        if self._current is not None:
+            self._end_mission(self._current, "aborted", "engine stopped")
+            self._current = None
+        for mid in list(self._queue):
+            self._end_mission(self._missions[mid], "aborted", "engine stopped")
+        self._queue.clear()
+        for sub in list(self._subscribers):
+            sub.close()
+        self._started = False
+
+    async def __aenter__(self) -> Engine:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    # -- state ---------------------------------------------------------------------------------
+
+    @property
+    def clock(self) -> Clock:
+        return self._clock
+
+    @property
+    def field_map(self) -> FieldMap:
+        return self._fmap
+
+    @property
+    def pose(self) -> Pose:
+        return self._pose
+
+    @property
+    def robot_state(self) -> str:
+        return self._robot_state
+
+    @property
+    def auto_dispatch(self) -> bool:
+        return self._auto
+
+    def subfield_state(self, subfield: str) -> str:
+        return self._subs[subfield].tracker.state
+
+    def mission_state(self, mission_id: int) -> str:
+        return self._missions[mission_id].state
+
+    @property
+    def busy(self) -> bool:
+        """A mission is running or queued."""
+        return self._current is not None or bool(self._queue)
+
+    def results(self) -> list[InspectionResult]:
+        """Inspection results of this run (and restored ones), oldest first."""
+        return list(self._history)
+
+    def snapshot(self) -> EngineState:
+        now = self._clock.now()
+        queued = self._queued_subfields()
+        views = []
+        for sub in self._subs.values():
+            t = sub.tracker
+            last = sub.last
+            views.append(
+                SubfieldView(
+                    id=sub.id,
+                    state=t.state,
+                    vwc_pct=t.vwc_pct,
+                    sensor_v=sub.sensor_v,
+                    age_s=t.age_s(now),
+                    history=tuple(sub.history),
+                    cooldown_until_s=sub.cooldown_until
+                    if sub.cooldown_until is not None and sub.cooldown_until > now
+                    else None,
+                    last_inspection=None
+                    if last is None
+                    else LastInspection(last.verdict, last.mean_vwc_pct, last.time_s),
+                    node=sub.node,
+                    queued=sub.id in queued,
+                )
+            )
+        m = self._current
+        active = None
+        if m is not None:
+            active = ActiveMission(
+                m.id, tuple(m.subfields), m.leg, m.legs, m.path, tuple(m.driven), m.viewpoints
+            )
+        shown = [*self._finished, *([] if m is None else [m.id]), *self._queue]
+        return EngineState(
+            time_s=now,
+            subfields=tuple(views),
+            robot=RobotView(
+                self._robot_state,
+                self._pose,
+                self._cell(),
+                self._battery,
+                active,
+                self._command,
+            ),
+            missions=tuple(
+                MissionView(x.id, tuple(x.subfields), x.state, x.reason)
+                for x in (self._missions[i] for i in shown)
+            ),
+            auto_dispatch=self._auto,
+            links=dict(self._links),
+            map=self._map_block,
+        )
+
+    def snapshot_message(self) -> Message:
+        return snapshot_message(self.snapshot())
+
+    def subscribe(self, maxsize: int | None = None) -> Subscription:
+        """A new subscriber's event queue (events from now on)."""
+        sub = Subscription(maxsize or self.settings.subscriber_queue, self._unsubscribe)
+        self._subscribers.append(sub)
+        return sub
+
+    def attach(self, maxsize: int | None = None) -> tuple[Message, Subscription]:
+        """The snapshot and a subscription taken at the same instant: no event is missed."""
+        return self.snapshot_message(), self.subscribe(maxsize)
+
+    def _unsubscribe(self, sub: Subscription) -> None:
+        with contextlib.suppress(ValueError):
+            self._subscribers.remove(sub)
+
+    # -- commands ------------------------------------------------------------------------------
+
+    async def estop(self) -> None:
+        """Stop the robot now and refuse motion until `reset`."""
+        # First, before any other await of ours: straight to the robot.
+        try:
+            await self._robot.estop()
+        except DeviceError as exc:
+            self._fault("robot", f"e-stop could not reach the robot: {exc}")
+        self._estopped = True
+        self._stop_reason = _Stopped("aborted", "e-stop")
+        self._cancel_queued("aborted", "e-stop")
+        self._set_robot_state("estopped")
+
+    async def abort(self, reason: str = "aborted by operator") -> bool:
+        """Stop the robot where it is; the running and queued missions are aborted.
+
+        The robot stays put: `return_to_dock` brings it back. False when nothing was running.
+        """
+        running = self._current is not None
+        queued = bool(self._queue)
+        if running:
+            # Set before the stop goes out, so the move it cuts short is read as an abort.
+            self._stop_reason = _Stopped("aborted", reason)
+        try:
+            await self._robot.stop()
+        except DeviceError as exc:
+            self._fault("robot", f"stop could not reach the robot: {exc}")
+        self._cancel_queued("aborted", reason)
+        return running or queued
+
+    async def reset(self) -> None:
+        """Clear an e-stop or a robot fault (the robot must answer)."""
+        if self._current is not None:
+            # Clearing the stop while the trip is still winding down could let it drive on.
+            raise InputError("a mission is still running or stopping: abort it, then reset")
+        try:
+            await self._robot.reset()
+            alive = await self._robot.ping()
+        except DeviceError as exc:
+            self._set_link("robot", "down")
+            raise DeviceError(f"reset failed: {exc}") from None
+        if not alive:
+            self._set_link("robot", "down")
+            self._set_robot_state("fault")
+            raise DeviceError("reset failed: the robot does not answer")
+        self._set_link("robot", "up")
+        self._estopped = False
+        self._stop_reason = None
+        await self._locate()
+        self._set_robot_state("idle")
+        self._wake_runner.set()
+
+    def set_auto_dispatch(self, on: bool) -> None:
+        self._auto = bool(on)
+        self._publish(StateEvent(self._clock.now(), self._auto))
+        if self._auto:
+            for sub in self._subs.values():
+                self._maybe_dispatch(sub, sub.tracker.vwc_pct)
+
+    async def refresh_map(self) -> FieldMap:
+        """Rebuild the field map from the aerial source; used from the next mission on."""
+        if self._map_source is None:
+            raise InputError("no aerial image source is configured")
+        fmap = await _maybe_await(self._map_source())
+        if not isinstance(fmap, FieldMap):
+            raise DeviceError("the aerial source gave no field map")
+        self._fmap = fmap
+        self._map_block = field_map_to_dict(fmap)
+        self._publish(MapEvent(self._clock.now(), self._map_block))
+        if fmap.robot is not None and self._current is None:
+            self._pose = fmap.robot
+            self._publish_robot()
+        return fmap
+
+    async def inspect(
+        self,
+        subfields: Sequence[str] | Literal["dry"],
+        *,
+        quick: bool | None = None,
+    ) -> tuple[int | None, list[str]]:
+        """Queue an inspection of `subfields` (or every dry one): (mission id, merged ids).
+
+        Subfields already queued or still to be visited by the running mission merge into it.
+        """
+        if subfields == "dry":
+            wanted = [s.id for s in self._subs.values() if s.tracker.state == "dry"]
+            if not wanted:
+                raise InputError("no subfield is dry")
+        else:
+            if isinstance(subfields, str):
+                subfields = [subfields]
+            wanted = list(dict.fromkeys(subfields))
+            if not wanted:
+                raise InputError("no subfield given")
+        known = {s.id for s in self._fmap.subfields}
+        for sid in wanted:
+            if sid not in known:
+                raise InputError(f"unknown subfield {sid}")
+        self._check_can_move()
+        mission, merged = self._enqueue(wanted, quick=quick)
+        return mission, merged
+
+    async def return_to_dock(self) -> int:
+        """Drive back to the dock (after an abort, say); returns the mission id."""
+        self._check_can_move()
+        if self._current is not None:
+            raise InputError("a mission is running; it returns to the dock when it ends")
+        m = self._new_mission([], kind="dock")
+        return m.id
+
+    async def handle(self, cmd: Any) -> Message:
+        """One protocol command -> its reply. Never raises."""
+        cid = cmd.get("id") if isinstance(cmd, dict) else None
+        if not isinstance(cid, (int, str, float)) or isinstance(cid, bool):
+            cid = None
+        try:
+            if not isinstance(cmd, dict):
+                raise InputError("a command is a JSON object")
+            name = cmd.get("cmd")
+            if name == "estop":
+                await self.estop()
+                return _ok(cid)
+            if not isinstance(name, str):
+                raise InputError('a command needs a "cmd" string')
+            return await self._handle(cid, name, cmd)
+        except FieldwatchError as exc:
+            return _err(cid, str(exc))
+        except Exception as exc:  # a command must never take the engine down
+            log.exception("command %r failed", cmd)
+            return _err(cid, f"internal error: {type(exc).__name__}: {exc}")
+
+    async def handle_line(self, line: str | bytes) -> Message:
+        """A protocol command as one line of JSON -> its reply. Never raises."""
+        try:
+            cmd = json.loads(line)
+        except (ValueError, UnicodeDecodeError) as exc:
+            return _err(None, f"malformed command line: {exc}")
+        return await self.handle(cmd)
+
+    async def _handle(self, cid: Any, name: str, cmd: dict[str, Any]) -> Message:
+        if name == "inspect":
+            quick = cmd.get("quick")
+            if quick is not None and not isinstance(quick, bool):
+                raise InputError('"quick" must be true or false')
+            if cmd.get("dry") is True:
+                target: Sequence[str] | Literal["dry"] = "dry"
+            elif "subfields" in cmd:
+                subs = cmd["subfields"]
+                if not isinstance(subs, list) or not all(isinstance(s, str) for s in subs):
+                    raise InputError('"subfields" must be a list of subfield ids')
+                target = subs
+            elif isinstance(cmd.get("subfield"), str):
+                target = [cmd["subfield"]]
+            else:
+                raise InputError('inspect needs "subfield", "subfields" or "dry": true')
+            mid, merged = await self.inspect(target, quick=quick)
+            return _ok(cid, mission=mid, merged=merged)
+        if name == "abort":
+            return _ok(cid, aborted=await self.abort())
+        if name == "reset":
+            await self.reset()
+            return _ok(cid)
+        if name == "auto_dispatch":
+            on = cmd.get("on")
+            if not isinstance(on, bool):
+                raise InputError('auto_dispatch needs "on": true or false')
+            self.set_auto_dispatch(on)
+            return _ok(cid, auto_dispatch=self._auto)
+        if name == "refresh_map":
+            fmap = await self.refresh_map()
+            return _ok(cid, subfields=len(fmap.subfields))
+        if name == "history":
+            limit = cmd.get("limit", 50)
+            if not isinstance(limit, int) or isinstance(limit, bool) or limit < 0:
+                raise InputError('"limit" must be a non-negative integer')
+            return _ok(cid, inspections=self.history(limit))
+        if name == "dock":
+            return _ok(cid, mission=await self.return_to_dock())
+        if name == "snapshot":
+            return _ok(cid, snapshot=self.snapshot_message())
+        if name == "ping":
+            return _ok(cid, time=self._clock.iso())
+        raise InputError(f"unknown command {name!r}")
+
+    def history(self, limit: int = 50) -> list[Message]:
+        """The latest `limit` inspection results, oldest first, as protocol dicts."""
+        if limit == 0:
+            return []
+        items = list(self._history)[-limit:]
+        return [{"time": self._clock.iso(r.time_s), **inspection_fields(r)} for r in items]
+
+    def set_link(self, link: str, state: str) -> None:
+        """Adapters report their link state here (`up` / `down`)."""
+        self._set_link(link, state)
+
+    # -- sensor readings -----------------------------------------------------------------------
+
+    def accept(self, sample: SensorSample) -> None:
+        """Take one sample (from the feed, or a test/benchmark); stored and published soon."""
+        spec = self._spec_by_key.get((sample.node.upper(), sample.channel.upper()))
+        if spec is None:
+            key = (sample.node, sample.channel)
+            if key not in self._unknown_nodes:
+                self._unknown_nodes.add(key)
+                self._fault(
+                    "sensors", f"ignoring {sample.node} {sample.channel}: no sensor configured"
+                )
+            return
+        # The engine's clock stamps arrival, so every time is on one timeline.
+        reading = convert(dataclasses.replace(sample, time_s=self._clock.now()), spec)
+        self._pending.append(reading)
+        self.readings_total += 1
+        if len(self._pending) >= self.settings.batch_max:
+            self._flush()
+        else:
+            self._pending_flag.set()
+
+    async def _consume(self) -> None:
+        assert self._feed is not None
+        backoff = 0.5
+        while True:
+            try:
+                async for sample in self._feed.samples():
+                    if self._links["sensors"] != "up":
+                        self._set_link("sensors", "up")
+                    backoff = 0.5
+                    self.accept(sample)
+                self._set_link("sensors", "down")
+            except DeviceError as exc:
+                self._set_link("sensors", "down")
+                self._fault("sensors", str(exc))
+            await self._clock.sleep(backoff)
+            backoff = min(backoff * 2, 30.0)
+
+    async def _flusher(self) -> None:
+        while True:
+            await self._pending_flag.wait()
+            self._pending_flag.clear()
+            # One yield lets samples that are already on their way join this batch.
+            await asyncio.sleep(0)
+            self._flush()
+
+    def _flush(self) -> None:
+        """Store the pending readings (one transaction), then update state and publish."""
+        if not self._pending:
+            return
+        batch, self._pending = self._pending, []
+        changes: list[tuple[SensorReading, AlarmChange | None]] = []
+        for r in batch:
+            sub = self._subs[r.subfield]
+            change = sub.tracker.update_reading(r)
+            state = sub.tracker.state
+            changes.append((dataclasses.replace(r, state=state), change))
+        if self._store is not None:
+            self._store_call("add_readings", [r for r, _ in changes])
+            for _, ch in changes:
+                if ch is not None:
+                    self._store_call("add_alarm", ch)
+        for r, ch in changes:
+            sub = self._subs[r.subfield]
+            sub.sensor_v = r.sensor_v
+            if r.vwc_pct is not None and (
+                not sub.history or r.time_s - sub.history[-1][0] >= self.settings.history_step_s
+            ):
+                sub.history.append((r.time_s, r.vwc_pct))
+                while len(sub.history) > self.settings.history_len:
+                    sub.history.popleft()
+            self._publish(
+                ReadingEvent(
+                    r.time_s,
+                    r.subfield,
+                    r.node,
+                    r.vwc_pct,
+                    r.sensor_v,
+                    r.state,
+                    r.channel,
+                    r.raw,
+                    r.pin_v,
+                )
+            )
+            if ch is not None:
+                self._on_alarm(sub, ch)
+            elif r.state == "dry":
+                self._maybe_dispatch(sub, r.vwc_pct)
+
+    def _on_alarm(self, sub: _Sub, ch: AlarmChange) -> None:
+        self._publish(AlarmEvent(ch.time_s, sub.id, ch.state, ch.vwc_pct, ch.previous), stored=True)
+        if ch.state != "dry":
+            sub.dispatched = False
+            return
+        self._maybe_dispatch(sub, ch.vwc_pct)
+
+    def _maybe_dispatch(self, sub: _Sub, vwc: float | None) -> None:
+        """Queue an automatic inspection when the policy says so."""
+        if not self._auto or sub.tracker.state != "dry" or sub.id in self._queued_subfields():
+            return
+        if sub.id in self._unmapped or self._estopped or self._robot_state == "fault":
+            return
+        now = self._clock.now()
+        if sub.cooldown_until is not None:
+            if now < sub.cooldown_until:
+                ref = sub.cooldown_ref
+                margin = self.settings.refall_margin_pct
+                if vwc is None or ref is None or vwc > ref - margin:
+                    return
+            sub.cooldown_until = None
+            sub.cooldown_ref = None
+        elif sub.dispatched:
+            return
+        sub.dispatched = True
+        sub.raised_by = vwc
+        self._enqueue([sub.id], quick=None)
+
+    # -- missions ------------------------------------------------------------------------------
+
+    def _check_can_move(self) -> None:
+        if self._estopped:
+            raise InputError("the robot is e-stopped: reset first")
+        if self._robot_state == "fault":
+            raise InputError("the robot is in fault (link lost?): reset first")
+
+    def _queued_subfields(self) -> set[str]:
+        out: set[str] = set()
+        for mid in self._queue:
+            out.update(self._missions[mid].subfields)
+        m = self._current
+        if m is not None:
+            out.update(s for s in m.subfields if s not in m.done_subfields)
+        return out
+
+    def _enqueue(
+        self, wanted: Sequence[str], *, quick: bool | None
+    ) -> tuple[int | None, list[str]]:
+        merged: list[str] = []
+        fresh: list[str] = []
+        target: int | None = None
+        cur = self._current
+        for sid in wanted:
+            if cur is not None and sid in cur.subfields and sid not in cur.done_subfields:
+                merged.append(sid)
+                target = cur.id
+                continue
+            holder = next((i for i in self._queue if sid in self._missions[i].subfields), None)
+            if holder is not None:
+                merged.append(sid)
+                target = holder
+                continue
+            fresh.append(sid)
+        for sid in wanted:
+            if self._subs[sid].raised_by is None:
+                self._subs[sid].raised_by = self._subs[sid].tracker.vwc_pct
+        if fresh:
+            waiting = next(
+                (self._missions[i] for i in self._queue if self._missions[i].kind == "inspect"),
+                None,
+            )
+            if waiting is not None:
+                # Several subfields waiting are visited in one trip.
+                waiting.subfields.extend(fresh)
+                waiting.quick = waiting.quick or bool(quick)
+                self._store_call("set_mission_subfields", waiting.id, list(waiting.subfields))
+                self._publish(
+                    MissionEvent(self._clock.now(), waiting.id, "queued", tuple(waiting.subfields)),
+                    stored=True,
+                )
+                target = waiting.id
+            else:
+                target = self._new_mission(fresh, quick=bool(quick)).id
+        return target, merged
+
+    def _new_mission(
+        self, subfields: list[str], *, kind: MissionKind = "inspect", quick: bool = False
+    ) -> _Mission:
+        now = self._clock.now()
+        mid = self._store_call("create_mission", list(subfields), now)
+        if mid is None:
+            self._local_ids += 1
+            mid = self._local_ids
+        m = _Mission(int(mid), list(subfields), kind=kind, quick=quick)
+        self._missions[m.id] = m
+        self._queue.append(m.id)
+        self._publish(MissionEvent(now, m.id, "queued", tuple(m.subfields)), stored=True)
+        self._wake_runner.set()
+        return m
+
+    def _cancel_queued(self, state: str, reason: str) -> None:
+        for mid in list(self._queue):
+            self._end_mission(self._missions[mid], state, reason)
+        self._queue.clear()
+
+    def _end_mission(self, m: _Mission, state: str, reason: str | None) -> None:
+        """Move a mission to a final state: memory, store, subscribers."""
+        if m.state in _FINAL:
+            return
+        store_state = state
+        event_state = "finished" if state == "done" else state
+        m.state = store_state
+        m.reason = reason
+        self._store_call("set_mission_state", m.id, store_state, reason, self._clock.now())
+        for sid in m.subfields:
+            if sid not in m.done_subfields:
+                self._subs[sid].raised_by = None
+        self._publish(
+            MissionEvent(self._clock.now(), m.id, event_state, tuple(m.subfields), reason=reason),
+            stored=True,
+        )
+        self._finished.append(m.id)
+        while len(self._finished) > self.settings.finished_kept:
+            self._finished.popleft()
+
+    async def _runner(self) -> None:
+        while True:
+            await self._wake_runner.wait()
+            self._wake_runner.clear()
+            while self._queue and not self._estopped and self._robot_state != "fault":
+                if self._battery_low() and self._missions[self._queue[0]].kind != "dock":
+                    break
+                mid = self._queue.popleft()
+                m = self._missions[mid]
+                self._current = m
+                self._stop_reason = None
+                try:
+                    await self._run(m)
+                except Exception as exc:  # a bug must not leave the robot driving
+                    log.exception("mission %s crashed", m.id)
+                    with contextlib.suppress(DeviceError):
+                        await self._robot.stop()
+                    self._fault("engine", f"mission {m.id} failed: {type(exc).__name__}: {exc}")
+                    self._end_mission(m, "failed", f"internal error: {exc}")
+                    self._set_robot_state("idle")
+                finally:
+                    self._current = None
+                    self._command = None
+
+    async def _run(self, m: _Mission) -> None:
+        now = self._clock.now()
+        m.state = "running"
+        self._store_call("set_mission_state", m.id, "running", None, now)
+        await self._locate()
+        grid = self._fmap.navigable.copy()
+        fmap = self._fmap
+        start = missions.nearest_navigable(grid, self._cell())
+        k = 1 if (m.quick or self.settings.quick) else self.settings.viewpoints
+        try:
+            if start is None:
+                raise PlanError("the robot is not on the map")
+            trip = missions.plan_trip(
+                fmap,
+                start,
+                m.subfields,
+                per_subfield=k,
+                navigable=grid,
+                connectivity=self.settings.connectivity,
+            )
+        except PlanError as exc:
+            self._fault("planner", f"mission {m.id}: {exc}")
+            self._end_mission(m, "failed", str(exc))
+            return
+        preview = self._preview(fmap, trip, grid)
+        m.legs = len(trip.stops)
+        m.path = tuple(c for leg in preview for c in leg.path)
+        m.viewpoints = tuple(s.cell for s in trip.stops if s.subfield is not None)
+        m.driven = [self._cell()]
+        self._publish(
+            MissionEvent(
+                self._clock.now(),
+                m.id,
+                "started",
+                tuple(m.subfields),
+                m.path,
+                0,
+                m.legs,
+                viewpoints=m.viewpoints,
+            ),
+            stored=True,
+        )
+        for sid in trip.unreachable:
+            self._conclude(m, sid, [], cut_short="no viewpoint can be reached")
+        values: dict[str, list[ViewpointValue]] = {}
+        frames: dict[str, list[np.ndarray | None]] = {}
+        remaining = {sid: len(v) for sid, v in missions.stops_by_subfield(trip).items()}
+        low_battery = False
+        seq = [0]
+        try:
+            for i, stop in enumerate(trip.stops):
+                if low_battery and stop.subfield is not None:
+                    continue
+                m.leg = i + 1
+                self._set_robot_state("driving" if stop.subfield else "returning")
+                planned = preview[i] if i < len(preview) else None
+                arrived = await self._drive(m, stop, grid, planned, seq)
+                if stop.subfield is None:
+                    if not arrived:
+                        raise _Stopped("failed", "the dock cannot be reached")
+                    continue
+                sid = stop.subfield
+                if arrived:
+                    self._set_robot_state("inspecting")
+                    value, frame = await self._look(stop)
+                else:
+                    value, frame = (
+                        ViewpointValue(stop.cell, None, reason=missions.NOT_REACHED),
+                        None,
+                    )
+                values.setdefault(sid, []).append(value)
+                frames.setdefault(sid, []).append(frame)
+                remaining[sid] -= 1
+                if remaining[sid] == 0:
+                    self._conclude(m, sid, values[sid], frames[sid])
+                await self._poll_battery(force=True)
+                if self._battery_low():
+                    low_battery = True
+                    self._fault(
+                        "robot", f"battery low ({self._battery:.2f} V): returning to the dock"
+                    )
+                    for other, left in remaining.items():
+                        if left > 0:
+                            self._conclude(
+                                m,
+                                other,
+                                values.get(other, []),
+                                frames.get(other),
+                                cut_short="low battery",
+                            )
+                            remaining[other] = 0
+        except _Stopped as stop_exc:
+            # A subfield whose viewpoints were not all seen gets no verdict from an aborted trip.
+            self._command = None
+            self._end_mission(m, stop_exc.state, stop_exc.reason)
+            if stop_exc.state == "failed" and self._robot_state != "fault":
+                self._set_robot_state("idle")
+            elif self._estopped:
+                self._set_robot_state("estopped")
+            elif self._robot_state != "fault":
+                self._set_robot_state("idle")
+            return
+        self._command = None
+        self._end_mission(m, "done", "low battery" if low_battery else None)
+        self._set_robot_state("idle")
+
+    def _preview(self, fmap: FieldMap, trip: Trip, grid: np.ndarray) -> list[Leg]:
+        """The legs as planned from where the robot stands, each from the previous stop."""
+        legs: list[Leg] = []
+        pose = self._pose
+        for stop in trip.stops:
+            try:
+                leg = self._plan(fmap, pose, stop, grid)
+            except PlanError:
+                break
+            legs.append(leg)
+            x, y = fmap.cell_center_mm(stop.cell)
+            pose = Pose(x, y, leg.final_heading_deg)
+        return legs
+
+    def _plan(self, fmap: FieldMap, pose: Pose, stop: Stop, grid: np.ndarray) -> Leg:
+        return missions.plan_leg(
+            fmap,
+            pose,
+            stop,
+            navigable=grid,
+            connectivity=self.settings.connectivity,
+            max_leg_mm=self.settings.max_leg_mm,
+            smooth=self.settings.smooth,
+        )
+
+    async def _drive(
+        self, m: _Mission, stop: Stop, grid: np.ndarray, planned: Leg | None, seq: list[int]
+    ) -> bool:
+        """Drive to `stop`; True when there, False when it cannot be reached.
+
+        Raises _Stopped on abort, e-stop or a lost link.
+        """
+        fmap = self._fmap
+        replans = 0
+        clean = True
+        while True:
+            self._check_stop()
+            leg = (
+                planned
+                if (clean and planned is not None and self._at_planned(planned, fmap))
+                else None
+            )
+            if leg is None:
+                try:
+                    leg = self._plan(fmap, self._pose, stop, grid)
+                except PlanError:
+                    return False
+            planned = None
+            outcome = await self._execute(m, leg, seq)
+            if outcome is None:
+                if await self._relocalised_off(stop) and replans < self.settings.max_replans:
+                    replans += 1
+                    clean = False
+                    continue
+                return True
+            self._check_stop()
+            if outcome.reason == "stall":
+                ahead = missions.cell_ahead(fmap, self._pose, leg.path)
+                if ahead is not None and fmap.in_bounds(ahead) and ahead != self._cell():
+                    grid[ahead] = False
+                    self._fault(
+                        "robot",
+                        f"stalled driving into cell {list(ahead)}: marked blocked, replanning",
+                    )
+            else:
+                self._fault("robot", f"{_describe(outcome)}: replanning")
+            replans += 1
+            clean = False
+            if replans > self.settings.max_replans:
+                return False
+            await self._locate_after_leg()
+
+    def _at_planned(self, leg: Leg, fmap: FieldMap) -> bool:
+        if not leg.path:
+            return False
+        here = self._cell()
+        x, y = fmap.cell_center_mm(leg.path[0])
+        return here == leg.path[0] and math.hypot(x - self._pose.x_mm, y - self._pose.y_mm) <= 1.0
+
+    async def _execute(self, m: _Mission, leg: Leg, seq: list[int]) -> MoveOutcome | None:
+        """Run a leg's commands; None when all completed, else the outcome that did not."""
+        for cmd in leg.commands:
+            self._check_stop()
+            self._command = cmd
+            self._publish(
+                MissionEvent(
+                    self._clock.now(),
+                    m.id,
+                    "leg",
+                    tuple(m.subfields),
+                    leg.path,
+                    m.leg,
+                    m.legs,
+                    cmd,
+                ),
+                stored=False,
+            )
+            try:
+                async with self._robot_lock:
+                    outcome = await self._robot.move(cmd)
+            except DeviceError as exc:
+                self._command = None
+                self._set_link("robot", "down")
+                self._set_robot_state("fault")
+                self._fault("robot", f"link lost during mission {m.id}: {exc}")
+                self._cancel_queued("failed", "robot link lost")
+                raise _Stopped("failed", f"robot link lost: {exc}") from None
+            self._pose = _advance(self._pose, cmd, outcome)
+            cell = self._cell()
+            if not m.driven or m.driven[-1] != cell:
+                m.driven.append(cell)
+            seq[0] += 1
+            self._store_call("add_leg", m.id, seq[0], outcome, self._pose, self._clock.now())
+            self._publish_robot()
+            if not outcome.completed:
+                self._command = None
+                if self._stop_reason is not None or outcome.reason in (
+                    "abort",
+                    "estop",
+                    "estopped",
+                ):
+                    self._check_stop()
+                    raise _Stopped("aborted", outcome.reason or "stopped")
+                return outcome
+        self._command = None
+        return None
+
+    def _check_stop(self) -> None:
+        if self._stop_reason is not None:
+            raise self._stop_reason
+
+    async def _relocalised_off(self, stop: Stop) -> bool:
+        """Re-localise after a leg; True when the robot turned out to be off the stop."""
+        if self._localise is None:
+            return False
+        await self._locate_after_leg()
+        x, y = self._fmap.cell_center_mm(stop.cell)
+        s = self.settings
+        if math.hypot(x - self._pose.x_mm, y - self._pose.y_mm) > s.relocalise_tolerance_mm:
+            return True
+        if stop.face_deg is None:
+            return False
+        return (
+            abs(normalize_deg(stop.face_deg - self._pose.heading_deg)) > s.relocalise_tolerance_deg
+        )
+
+    async def _locate_after_leg(self) -> None:
+        if self._localise is not None:
+            await self._locate()
+
+    async def _locate(self) -> None:
+        """Take the aerial pose when a localiser is configured and sees the robot."""
+        if self._localise is None:
+            return
+        try:
+            pose = await _maybe_await(self._localise())
+        except FieldwatchError as exc:
+            self._fault("localiser", str(exc))
+            return
+        if isinstance(pose, Pose):
+            self._pose = pose
+            self._publish_robot()
+
+    async def _look(self, stop: Stop) -> tuple[ViewpointValue, np.ndarray | None]:
+        """One frame at a viewpoint (with retries) and its estimate."""
+        if self._camera is None:
+            return ViewpointValue(stop.cell, None, reason=missions.NO_FRAME), None
+        s = self.settings
+        frame = None
+        error = "no camera"
+        for attempt in range(s.camera_retries + 1):
+            self._check_stop()
+            try:
+                frame = await self._camera.grab(s.camera_timeout_s)
+                break
+            except DeviceError as exc:
+                error = str(exc)
+                if attempt < s.camera_retries:
+                    await self._clock.sleep(s.camera_retry_delay_s)
+        if frame is None:
+            self._fault(
+                "camera",
+                f"no frame at {list(stop.cell)} after {s.camera_retries + 1} tries: {error}",
+            )
+            return ViewpointValue(stop.cell, None, reason=missions.NO_FRAME), None
+        try:
+            est = self._estimator(frame)
+        except FieldwatchError as exc:
+            return ViewpointValue(stop.cell, None, reason=str(exc)), frame
+        return (
+            ViewpointValue(
+                stop.cell,
+                est.vwc_pct,
+                est.mean_gray,
+                est.soil_fraction,
+                bool(est.in_range),
+                est.reason,
+            ),
+            frame,
+        )
+
+    def _conclude(
+        self,
+        m: _Mission,
+        sid: str,
+        values: Sequence[ViewpointValue],
+        frames: Sequence[np.ndarray | None] | None = None,
+        cut_short: str | None = None,
+    ) -> None:
+        sub = self._subs[sid]
+        result = missions.judge(
+            m.id,
+            sid,
+            values,
+            threshold_pct=self.settings.alarm.threshold_pct,
+            sensor_vwc_pct=sub.raised_by if sub.raised_by is not None else sub.tracker.vwc_pct,
+            time_s=self._clock.now(),
+            cut_short=cut_short,
+        )
+        m.done_subfields.add(sid)
+        sub.raised_by = None
+        sub.last = result
+        self._history.append(result)
+        if result.verdict == "false-alarm":
+            sub.cooldown_until = result.time_s + self.settings.cooldown_s
+            sub.cooldown_ref = result.sensor_vwc_pct
+        fr = list(frames) if frames and len(frames) == len(result.viewpoints) else []
+        self._store_call("add_inspection", result, fr)
+        self._publish(InspectionEvent(result), stored=True)
+        if self._report is not None:
+            try:
+                out = self._report(result)
+                if inspect.isawaitable(out):
+                    asyncio.ensure_future(out).add_done_callback(self._report_done)
+            except FieldwatchError as exc:
+                self._fault("report", str(exc))
+
+    def _report_done(self, fut: asyncio.Future[Any]) -> None:
+        if not fut.cancelled() and fut.exception() is not None:
+            self._fault("report", f"verdict not reported: {fut.exception()}")
+
+    def _restore_inspections(self) -> None:
+        rows = self._store_call("inspections", None, self.settings.history_kept) or []
+        for row in rows:
+            vals = tuple(
+                ViewpointValue(
+                    (int(v.cell[0]), int(v.cell[1])),
+                    v.vwc_pct,
+                    v.mean_gray,
+                    v.soil_fraction,
+                    v.in_range,
+                    v.reason,
+                )
+                for v in row.viewpoints
+            )
+            result = InspectionResult(
+                mission=row.mission if row.mission is not None else 0,
+                subfield=row.subfield,
+                verdict=row.verdict,
+                mean_vwc_pct=row.mean_vwc_pct,
+                min_vwc_pct=row.min_vwc_pct,
+                max_vwc_pct=row.max_vwc_pct,
+                viewpoints=vals,
+                sensor_vwc_pct=row.sensor_vwc_pct,
+                time_s=row.time_s,
+                threshold_pct=row.threshold_pct
+                if row.threshold_pct is not None
+                else self.settings.alarm.threshold_pct,
+                reason=row.reason,
+            )
+            self._history.append(result)
+            if row.subfield in self._subs:
+                self._subs[row.subfield].last = result
+
+    # -- housekeeping --------------------------------------------------------------------------
+
+    async def _ticker(self) -> None:
+        while True:
+            await self._clock.sleep(self.settings.tick_s)
+            now = self._clock.now()
+            for sub in self._subs.values():
+                ch = sub.tracker.check(now)
+                if ch is not None:
+                    self._store_call("add_alarm", ch)
+                    self._on_alarm(sub, ch)
+                elif (
+                    sub.tracker.state == "dry"
+                    and sub.cooldown_until is not None
+                    and now >= sub.cooldown_until
+                ):
+                    self._maybe_dispatch(sub, sub.tracker.vwc_pct)
+            if self._current is None:
+                await self._heartbeat(now)
+                await self._poll_battery()
+                if self._queue and not self._battery_low():
+                    self._wake_runner.set()
+
+    async def _heartbeat(self, now: float) -> None:
+        hb = self.settings.heartbeat_s
+        if hb <= 0 or now - self._last_heartbeat < hb or self._robot_lock.locked():
+            return
+        self._last_heartbeat = now
+        try:
+            async with self._robot_lock:
+                alive = await self._robot.ping()
+        except DeviceError:
+            alive = False
+        if alive:
+            self._set_link("robot", "up")
+        elif self._links["robot"] != "down":
+            self._set_link("robot", "down")
+            self._fault("robot", "the robot does not answer")
+
+    async def _poll_battery(self, force: bool = False) -> None:
+        now = self._clock.now()
+        if not force and now - self._last_battery_poll < self.settings.battery_poll_s:
+            return
+        self._last_battery_poll = now
+        try:
+            async with self._robot_lock:
+                volts = await self._robot.battery_v()
+        except DeviceError:
+            return
+        if volts is None:
+            return
+        changed = self._battery is None or abs(volts - self._battery) >= 0.05
+        self._battery = float(volts)
+        if self._battery_low():
+            if not self._low_battery_warned:
+                self._low_battery_warned = True
+                self._fault(
+                    "robot", f"battery low: {volts:.2f} V (limit {self.settings.low_battery_v} V)"
+                )
+        else:
+            self._low_battery_warned = False
+        if changed:
+            self._publish_robot()
+
+    def _battery_low(self) -> bool:
+        return self._battery is not None and self._battery < self.settings.low_battery_v
+
+    # -- publishing ----------------------------------------------------------------------------
+
+    def _publish(self, event: Event, *, stored: bool | None = None) -> None:
+        message = event.to_message()
+        kind = message["kind"]
+        if (stored if stored is not None else kind in _STORED_KINDS) and self._store is not None:
+            payload = {k: v for k, v in message.items() if k not in ("type", "kind", "time")}
+            self._store_call("add_event", kind, event.time_s, payload)
+        for sub in list(self._subscribers):
+            sub.offer(message)
+
+    def _publish_robot(self) -> None:
+        m = self._current
+        self._publish(
+            RobotEvent(
+                self._clock.now(),
+                self._robot_state,
+                self._pose,
+                self._cell(),
+                self._battery,
+                None if m is None else m.id,
+            )
+        )
+
+    def _set_robot_state(self, state: str) -> None:
+        if state != self._robot_state:
+            self._robot_state = state
+            self._publish_robot()
+
+    def _set_link(self, link: str, state: str) -> None:
+        if self._links.get(link) != state:
+            self._links[link] = state
+            self._publish(LinkEvent(self._clock.now(), link, state))
+
+    def _fault(self, source: str, message: str) -> None:
+        log.warning("%s: %s", source, message)
+        self._publish(FaultEvent(self._clock.now(), source, message))
+
+    def _store_call(self, method: str, *args: Any, **kwargs: Any) -> Any:
+        """Call the store; a failing store raises a fault event instead of stopping the engine."""
+        if self._store is None:
+            return None
+        fn = getattr(self._store, method, None)
+        if fn is None:
+            return None
+        try:
+            return fn(*args, **kwargs)
+        except (FieldwatchError, ValueError, KeyError, OSError) as exc:
+            log.error("store.%s failed: %s", method, exc)
+            if method != "add_event":
+                self._publish(FaultEvent(self._clock.now(), "store", f"{method}: {exc}"))
+            return None
+
+    def _cell(self) -> Cell:
+        return self._fmap.cell_at_mm(self._pose.x_mm, self._pose.y_mm)
+
+
+# -- helpers ---------------------------------------------------------------------------------
+
+
+def _ok(cid: Any, **fields: Any) -> Message:
+    return {"type": "reply", "id": cid, "ok": True, **fields}
+
+
+def _err(cid: Any, error: str) -> Message:
+    return {"type": "reply", "id": cid, "ok": False, "error": error}
+
+
+def _advance(pose: Pose, cmd: Command, outcome: MoveOutcome) -> Pose:
+    """Dead reckoning: the pose after what was actually executed of `cmd`."""
+    return apply(pose, missions.partial(cmd, outcome.done))
+
+
+def _describe(outcome: MoveOutcome) -> str:
+    what = outcome.command
+    return f"{type(what).__name__.lower()} stopped early ({outcome.reason or 'no reason'})"
+
+
+def _safe_pose(robot: RobotLink) -> Pose | None:
+    try:
+        pose = robot.pose
+    except (FieldwatchError, AttributeError):
+        return None
+    return pose if isinstance(pose, Pose) else None
+
+
+def _dock_pose(fmap: FieldMap) -> Pose:
+    if fmap.robot is not None:
+        return fmap.robot
+    cell = fmap.dock or (0, 0)
+    x, y = fmap.cell_center_mm(cell)
+    return Pose(x, y, 90.0)
+
+
+async def _maybe_await(value: Any) -> Any:
+    if inspect.isawaitable(value):
+        return await value
+    return value
+
+
+def _default_estimator() -> Callable[[np.ndarray], Any]:
+    from core.calibration import default_profile
+    from core.moisture import estimate
+
+    profile = default_profile()
+    return lambda frame: estimate(frame, profile)
