@@ -99,7 +99,8 @@ def _check_frame(frame: np.ndarray) -> np.ndarray:
         raise InputError(f"expected a uint8 frame, got {frame.dtype}")
     if frame.shape[0] < 8 or frame.shape[1] < 8:
         raise InputError(f"frame of {frame.shape[1]}x{frame.shape[0]} pixels is too small")
-    return frame
+    # OpenCV refuses some views (flipped, strided); a copy costs nothing for normal frames.
+    return np.ascontiguousarray(frame)
 
 
 def _working(frame: np.ndarray, max_pixels: int | None) -> tuple[np.ndarray, int]:

@@ -9,6 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats
 
 from core.calibration import (
@@ -19,6 +21,7 @@ from core.calibration import (
     default_profile,
     fit,
     load_profile,
+    profile_from_dict,
     profile_from_fit,
     profile_to_toml,
     read_samples,
@@ -299,3 +302,36 @@ def test_image_without_soil_is_a_bad_row(tmp_path: Path) -> None:
     (tmp_path / "s.csv").write_text("image,vwc_pct\nblack.png,10\n", encoding="utf-8")
     with pytest.raises(CalibrationError, match=r"line 2: black\.png: no grey level"):
         read_samples(tmp_path / "s.csv")
+
+
+@settings(max_examples=60)
+@given(
+    soil=st.text(st.characters(categories=("L", "N", "Zs", "P")), min_size=1, max_size=30).filter(
+        str.strip
+    ),
+    slope=st.floats(-20.0, -0.1),
+    intercept=st.floats(-1000.0, 3000.0),
+    lo=st.floats(10.0, 200.0),
+    width=st.floats(1.0, 50.0),
+    normalization=st.sampled_from(["none", "lightness", "card"]),
+)
+def test_any_valid_profile_round_trips(
+    soil: str, slope: float, intercept: float, lo: float, width: float, normalization: str
+) -> None:
+    p = Profile(
+        soil=soil,
+        coefficients=(slope, intercept),
+        gray_range=(lo, lo + width),
+        normalization=normalization,  # type: ignore[arg-type]
+        fitted_from='a "quoted" file.csv',
+    )
+    assert profile_from_dict(tomllib.loads(profile_to_toml(p))) == p
+
+
+@settings(max_examples=60)
+@given(a=st.floats(-10.0, -0.2), b=st.floats(100.0, 2000.0))
+def test_exact_line_is_recovered(a: float, b: float) -> None:
+    g = np.linspace(90.0, 115.0, 8)
+    f = fit(g, a * g + b)
+    assert f.order == 1 or abs(f.coefficients[0]) < 1e-6
+    np.testing.assert_allclose(np.polyval(f.coefficients, g), a * g + b, atol=1e-6)

@@ -7,8 +7,10 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from core.calibration import default_profile
+from core.calibration import HsvBox, default_profile
 from core.errors import InputError
 from core.moisture import (
     BLANK,
@@ -20,6 +22,7 @@ from core.moisture import (
     combine,
     estimate,
     measure,
+    vwc_from_gray,
 )
 from hardware.sim.soil_image import SoilColour, render_soil
 
@@ -234,3 +237,35 @@ def test_combine_counts_clamped_frames_and_returns_none_without_values() -> None
     assert c is not None and c.n == 2 and c.n_out_of_range == 1
     assert combine([none]) is None
     assert combine([]) is None
+
+
+# -- properties -------------------------------------------------------------------------------
+
+
+@settings(max_examples=200)
+@given(gray=st.floats(0.0, 255.0))
+def test_curve_is_never_extrapolated(gray: float) -> None:
+    vwc, in_range = vwc_from_gray(gray, PAPER)
+    lo, hi = PAPER.gray_range
+    assert in_range == (lo <= gray <= hi)
+    # The paper's curve falls monotonically over 98..109: clamped values stay between its ends.
+    assert _paper_curve(hi) - 1e-9 <= vwc <= _paper_curve(lo) + 1e-9
+    assert vwc == pytest.approx(_paper_curve(min(max(gray, lo), hi)), abs=1e-9)
+
+
+def test_the_profiles_mask_ranges_are_the_ones_used() -> None:
+    frame = render_soil(25.0, seed=1).frame
+    blue_soil = replace(
+        PAPER, mask=replace(PAPER.mask, soil=HsvBox(h=(100, 130), s=(55, 255), v=(45, 250)))
+    )
+    assert estimate(frame, blue_soil).reason == TOO_LITTLE_SOIL
+    no_margin = replace(PAPER, mask=replace(PAPER.mask, edge_px=0))
+    cluttered = render_soil(25.0, clutter=0.3, seed=1).frame
+    assert measure(cluttered, no_margin).soil_fraction > measure(cluttered, PAPER).soil_fraction
+
+
+def test_flipped_view_of_a_frame_is_accepted() -> None:
+    frame = render_soil(25.0, seed=1).frame
+    a, b = estimate(frame, PAPER), estimate(frame[:, ::-1], PAPER)
+    assert a.mean_gray is not None and b.mean_gray is not None
+    assert b.mean_gray == pytest.approx(a.mean_gray, abs=0.05)
