@@ -1,16 +1,250 @@
-"""`fieldwatch plan`: shortest path and robot commands on an aerial image (not built yet)."""
+"""`fieldwatch plan`: shortest path and robot commands on an aerial image."""
 
 from __future__ import annotations
 
 import argparse
+import math
+import re
 
-from core.errors import FieldwatchError
+from console.output import print_json
+from core.aerial import AerialParams, build_field_map
+from core.errors import PlanError
+from core.grid import Cell, FieldMap
+from core.imageio import read_image
+from core.motion import Rotate, command_to_dict
+from core.planner import Plan, plan, trace
+
+_CELL = re.compile(r"^\s*(-?\d+)\s*,\s*(-?\d+)\s*$")
+_SUBFIELD = re.compile(r"^[sS](\d+)$")
+_SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*[xX]\s*(\d+(?:\.\d+)?)\s*$")
+
+
+def parse_cell(text: str) -> Cell:
+    """`R,C` -> (row, col)."""
+    m = _CELL.match(text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected a cell as R,C (e.g. 12,30), got {text!r}")
+    return (int(m.group(1)), int(m.group(2)))
+
+
+def parse_from(text: str) -> Cell | str:
+    """`R,C` or `robot`."""
+    if text.strip().lower() == "robot":
+        return "robot"
+    m = _CELL.match(text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected R,C or robot, got {text!r}")
+    return (int(m.group(1)), int(m.group(2)))
+
+
+def parse_to(text: str) -> Cell | str:
+    """`R,C` or a subfield id `S<n>`."""
+    m = _SUBFIELD.match(text.strip())
+    if m:
+        return f"S{int(m.group(1))}"
+    m = _CELL.match(text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected R,C or a subfield such as S3, got {text!r}")
+    return (int(m.group(1)), int(m.group(2)))
+
+
+def parse_size(text: str) -> tuple[float, float]:
+    """`WxH` in millimetres."""
+    m = _SIZE.match(text)
+    if not m or float(m.group(1)) <= 0 or float(m.group(2)) <= 0:
+        raise argparse.ArgumentTypeError(
+            f"expected WIDTHxHEIGHT in mm (e.g. 2000x1600), got {text!r}"
+        )
+    return (float(m.group(1)), float(m.group(2)))
+
+
+def positive_mm(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected millimetres, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number of mm, got {text!r}")
+    return value
+
+
+def degrees(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected degrees, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected degrees, got {text!r}")
+    return value
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("plan", help="shortest path and robot commands on an aerial image")
+    p = sub.add_parser(
+        "plan",
+        help="shortest path and robot commands on an aerial image",
+        description="Find the field in an aerial image, plan the shortest route between two "
+        "cells (or to a subfield's nearest viewpoint) and print the robot's commands.",
+    )
+    p.add_argument("image", metavar="IMAGE", help="aerial photo of the taped field")
+    p.add_argument(
+        "--from",
+        dest="start",
+        type=parse_from,
+        default="robot",
+        metavar="R,C|robot",
+        help="start cell, or `robot`: the marker's pose, else the dock (default: robot)",
+    )
+    p.add_argument(
+        "--to",
+        dest="goal",
+        type=parse_to,
+        required=True,
+        metavar="R,C|S<n>",
+        help="goal cell, or a subfield: its nearest viewpoint",
+    )
+    p.add_argument("--connectivity", type=int, choices=(8, 4), default=8)
+    p.add_argument("--smooth", action="store_true", help="straight line-of-sight legs")
+    p.add_argument(
+        "--snap",
+        action="store_true",
+        help="a goal cell on soil moves to the nearest reachable navigable cell",
+    )
+    p.add_argument(
+        "--heading",
+        type=degrees,
+        default=None,
+        metavar="DEG",
+        help="start heading (default: the marker's or the dock's with --from robot, else 0)",
+    )
+    p.add_argument(
+        "--max-leg-mm",
+        type=positive_mm,
+        default=None,
+        metavar="MM",
+        help="split straight legs longer than this",
+    )
+    defaults = AerialParams()
+    p.add_argument(
+        "--field-mm",
+        type=parse_size,
+        default=defaults.field_mm,
+        metavar="WxH",
+        help="field size inside the tape (default: 2000x1600)",
+    )
+    p.add_argument("--cell-mm", type=positive_mm, default=defaults.cell_mm, metavar="MM")
+    p.add_argument("--robot-mm", type=positive_mm, default=defaults.robot_mm, metavar="MM")
+    p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(run=run)
 
 
+def _robot_start(fmap: FieldMap, params: AerialParams) -> tuple[Cell, float, str]:
+    if fmap.robot is not None:
+        cell = fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)
+        if not fmap.in_bounds(cell):
+            raise PlanError(f"the robot marker is outside the field, at cell {list(cell)}")
+        return cell, fmap.robot.heading_deg, "marker"
+    if fmap.dock is not None:
+        return (int(fmap.dock[0]), int(fmap.dock[1])), params.dock_heading_deg, "dock"
+    raise PlanError("no robot marker in the image and no dock on the map: give --from R,C")
+
+
 def run(args: argparse.Namespace) -> int:
-    raise FieldwatchError("`fieldwatch plan` is not built yet")
+    params = AerialParams(field_mm=args.field_mm, cell_mm=args.cell_mm, robot_mm=args.robot_mm)
+    fmap = build_field_map(read_image(args.image), params)
+    source = "cell"
+    heading = 0.0
+    if args.start == "robot":
+        start, heading, source = _robot_start(fmap, params)
+    else:
+        start = args.start
+    if args.heading is not None:
+        heading = args.heading
+    result = plan(
+        fmap,
+        start,
+        args.goal,
+        start_heading_deg=heading,
+        connectivity=args.connectivity,
+        smooth=args.smooth,
+        snap=args.snap,
+        max_leg_mm=args.max_leg_mm,
+    )
+    if args.json:
+        print_json(plan_document(result, fmap, start, heading, source, args))
+    else:
+        _print_text(result, fmap, start, heading, source, args)
+    return 0
+
+
+def plan_document(
+    result: Plan,
+    fmap: FieldMap,
+    start: Cell,
+    heading: float,
+    source: str,
+    args: argparse.Namespace,
+) -> dict:
+    """The `fieldwatch plan --json` document."""
+    goal = args.goal if isinstance(args.goal, str) else list(args.goal)
+    return {
+        "from": list(start),
+        "from_source": source,
+        "to": list(result.goal),
+        "goal": goal,
+        "subfield": result.subfield,
+        "snapped": result.snapped_from is not None,
+        "snapped_from": list(result.snapped_from) if result.snapped_from else None,
+        "connectivity": args.connectivity,
+        "smoothed": bool(args.smooth),
+        "cell_mm": fmap.cell_mm,
+        "start_heading_deg": heading,
+        "final_heading_deg": result.final_heading_deg,
+        "path": [list(c) for c in result.path],
+        "moves": result.moves,
+        "length_mm": round(result.length_mm, 3),
+        "commands": [_rounded(command_to_dict(c)) for c in result.commands],
+    }
+
+
+def _rounded(d: dict) -> dict:
+    # Sub-micrometre digits are float noise, not information.
+    return {k: round(v, 6) if isinstance(v, float) else v for k, v in d.items()}
+
+
+def _describe(c: object) -> str:
+    if isinstance(c, Rotate):
+        side = "left" if c.deg > 0 else "right"
+        return f"rotate {c.deg:+.1f} deg ({side})"
+    return f"forward {c.mm:.1f} mm"  # type: ignore[attr-defined]
+
+
+def _print_text(
+    result: Plan,
+    fmap: FieldMap,
+    start: Cell,
+    heading: float,
+    source: str,
+    args: argparse.Namespace,
+) -> None:
+    from rich.console import Console
+
+    from console.maprender import render_map
+
+    console = Console(highlight=False, soft_wrap=True)
+    drawn = trace(result.path) if args.smooth else list(result.path)
+    console.print(render_map(fmap, path=drawn, robot=fmap.robot))
+    where = {"marker": " (robot marker)", "dock": " (dock)", "cell": ""}[source]
+    goal = (
+        f"{result.subfield} viewpoint {list(result.goal)}" if result.subfield else list(result.goal)
+    )
+    console.print(f"from {list(start)}{where} heading {heading:.1f} deg to {goal}")
+    if result.snapped_from is not None:
+        console.print(
+            f"goal {list(result.snapped_from)} is not reachable: snapped to {list(result.goal)}"
+        )
+    console.print(
+        f"{result.moves} moves, {result.length_mm:.0f} mm, "
+        f"{len(result.commands)} commands, final heading {result.final_heading_deg:.1f} deg"
+    )
+    for i, c in enumerate(result.commands, 1):
+        console.print(f"{i:3d}. {_describe(c)}")
