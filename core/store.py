@@ -169,15 +169,24 @@ def _too_new(version: int) -> StoreSchemaError:
     )
 
 
+def _version(conn: sqlite3.Connection) -> int:
+    return int(conn.execute("PRAGMA user_version").fetchone()[0])
+
+
 def migrate(conn: sqlite3.Connection, target: int = SCHEMA_VERSION) -> int:
     """Apply the migrations from the database's `user_version` up to `target`; returns the
     version it started at. Each step is one transaction, so a crash leaves a valid version."""
-    start = int(conn.execute("PRAGMA user_version").fetchone()[0])
+    start = _version(conn)
     if start > SCHEMA_VERSION:
         raise _too_new(start)
-    for version in range(start, target):
-        _description, statements = MIGRATIONS[version]
+    while True:
         conn.execute("BEGIN IMMEDIATE")
+        # Read again under the write lock: another process may have migrated meanwhile.
+        version = _version(conn)
+        if version >= target:
+            conn.execute("COMMIT")
+            return start
+        _description, statements = MIGRATIONS[version]
         try:
             for statement in statements:
                 conn.execute(statement)
@@ -193,7 +202,6 @@ def migrate(conn: sqlite3.Connection, target: int = SCHEMA_VERSION) -> int:
         except BaseException:
             conn.execute("ROLLBACK")
             raise
-    return start
 
 
 # ---------------------------------------------------------------------------------------------
@@ -414,6 +422,8 @@ class Store:
         without an explicit time. `synchronous="NORMAL"` exists for comparison in benchmarks;
         it loses the last commits on a power cut.
         """
+        if synchronous not in ("FULL", "NORMAL"):
+            raise ValueError(f"synchronous must be FULL or NORMAL, not {synchronous!r}")
         p = Path(path)
         # An existing directory, or a new path without a suffix, is a data directory.
         if p.is_dir() or (not p.exists() and not p.suffix):

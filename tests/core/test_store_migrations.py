@@ -155,3 +155,34 @@ def test_an_empty_file_is_a_new_database(tmp_path: Path) -> None:
     assert (tmp_path / DB_NAME).stat().st_size == 0
     with Store.open(tmp_path) as s:
         assert s.schema_version == SCHEMA_VERSION
+
+
+def test_processes_opening_a_new_database_at_once_all_succeed(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[2]
+    code = (
+        "import sys, time\n"
+        "from core.store import Store\n"
+        "time.sleep(max(0.0, float(sys.argv[2]) - time.time()))\n"  # line up the starts
+        "Store.open(sys.argv[1]).close()\n"
+    )
+    import time
+
+    start_at = str(time.time() + 1.5)
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code, str(tmp_path), start_at],
+            env={**os.environ, "PYTHONPATH": str(repo)},
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(4)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+    with Store.open(tmp_path) as s:
+        assert s.schema_version == SCHEMA_VERSION
