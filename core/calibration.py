@@ -6,6 +6,7 @@ import csv
 import math
 import re
 import tomllib
+import unicodedata
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -140,8 +141,12 @@ def _monotonic_problem(coefficients: Sequence[float], lo: float, hi: float) -> s
 
 def check_profile(p: Profile) -> None:
     """Raise `CalibrationError` naming the field when `p` cannot be used."""
-    if not isinstance(p.soil, str) or not p.soil.strip() or not p.soil.isprintable():
-        raise CalibrationError(f"soil: expected a non-empty printable name, got {p.soil!r}")
+    if (
+        not isinstance(p.soil, str)
+        or not p.soil.strip()
+        or any(unicodedata.category(ch).startswith("C") for ch in p.soil)
+    ):
+        raise CalibrationError(f"soil: expected a non-empty name on one line, got {p.soil!r}")
     if p.normalization not in NORMALIZATIONS:
         raise CalibrationError(
             f"normalization: expected one of {', '.join(NORMALIZATIONS)}, got {p.normalization!r}"
