@@ -118,23 +118,41 @@ class AerialTruth:
         """bool raster of the true path; pixel (i, j) is centred at ((j, i) + 0.5) * mm_per_px."""
         return self._on_path(self._grid(mm_per_px)).reshape(self._shape(mm_per_px))
 
-    def clearance_mm(self, xy_mm: np.ndarray, resolution_mm: float = 1.0) -> np.ndarray:
+    def clearance_mm(self, xy_mm: np.ndarray, step_mm: float = 1.0) -> np.ndarray:
         """Distance of each (x, y) point to the nearest point that is not path (0 off the path).
 
-        Measured on the true path rasterised at `resolution_mm`, so good to about that.
+        Not path is outside the field or farther than path_mm / 2 from the centre line.
+        The path's edge is sampled every `step_mm` along each segment's offset lines and
+        round ends, keeping the samples no other segment covers (1 mm spacing puts the
+        error far below 0.01 mm at the distances that matter).
         """
-        path = self.path_mask(resolution_mm).astype(np.uint8)
-        padded = cv2.copyMakeBorder(path, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-        dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        # Field mm -> padded pixel: divide, minus half a pixel, plus the one-pixel pad.
-        p = np.asarray(xy_mm, np.float64).reshape(-1, 2) / resolution_mm + 0.5
-        d = cv2.remap(
-            dist,
-            p[:, 0].reshape(1, -1).astype(np.float32),
-            p[:, 1].reshape(1, -1).astype(np.float32),
-            cv2.INTER_LINEAR,
-        ).ravel()
-        return np.maximum(0.0, (d - 0.5) * resolution_mm)
+        p = np.asarray(xy_mm, np.float64).reshape(-1, 2)
+        w, h = self.field_mm
+        r = self.path_mm / 2.0
+        line = self.centre_line_mm
+        edge = []
+        for a, b in zip(line, np.roll(line, -1, axis=0), strict=True):
+            length = float(np.linalg.norm(b - a))
+            d = (b - a) / length
+            n = np.array([-d[1], d[0]])
+            t = np.arange(0.0, length + step_mm, step_mm)[:, None]
+            edge += [a + t * d + r * n, a + t * d - r * n]
+            phi = np.arange(0.0, 2 * math.pi, step_mm / r)[:, None]
+            edge.append(a + r * np.hstack([np.cos(phi), np.sin(phi)]))
+        samples = np.vstack(edge)
+        samples = samples[_polyline_distance(samples, line) > r - 1e-6]
+        s2 = (samples**2).sum(axis=1)
+        on_path = self._on_path(p)
+        clearance = np.zeros(len(p))
+        p = p[on_path]
+        to_soil = np.empty(len(p))
+        for k in range(0, len(p), 512):
+            chunk = p[k : k + 512]
+            d2 = (chunk**2).sum(axis=1)[:, None] + s2[None, :] - 2.0 * chunk @ samples.T
+            to_soil[k : k + 512] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+        to_edge = np.min(np.stack([p[:, 0], w - p[:, 0], p[:, 1], h - p[:, 1]]), axis=0)
+        clearance[on_path] = np.minimum(to_soil, to_edge)
+        return clearance
 
     def soil_labels(self, mm_per_px: float) -> np.ndarray:
         """int raster: 0 path, 1..5 the subfield (reading order) a soil pixel belongs to."""
