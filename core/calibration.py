@@ -389,9 +389,12 @@ def _polyfit(x: np.ndarray, y: np.ndarray, order: int) -> np.ndarray:
 
 
 def _shift(c: np.ndarray, mid: float) -> np.ndarray:
-    """Coefficients of p(x - mid) in powers of x, highest first."""
-    poly = np.poly1d(c)
-    return np.asarray(poly(np.poly1d([1.0, -mid])).coeffs, dtype=float)
+    """Coefficients of p(x - mid) in powers of x, highest first, as many as `c` has."""
+    coeffs = np.asarray(np.poly1d(c)(np.poly1d([1.0, -mid])).coeffs, dtype=float)
+    # poly1d drops leading zeros; keep the order the caller asked for.
+    out = np.zeros(len(c))
+    out[len(c) - len(coeffs) :] = coeffs
+    return out
 
 
 def _loo_mse(x: np.ndarray, y: np.ndarray, order: int) -> float:
