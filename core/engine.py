@@ -155,6 +155,16 @@ class Subscription:
     def pending(self) -> int:
         return self._queue.qsize()
 
+    def get_nowait(self) -> Message:
+        """The next event if one is waiting; raises `EOFError` when ended, `LookupError` if none."""
+        if self._queue.empty():
+            raise LookupError("no event waiting")
+        item = self._queue.get_nowait()
+        if item is self._END:
+            self._queue.put_nowait(self._END)
+            raise EOFError(self.dropped or "subscription closed")
+        return item
+
     async def get(self) -> Message:
         """The next event; raises `EOFError` when the subscription has ended."""
         item = await self._queue.get()
@@ -244,7 +254,7 @@ class Engine:
         `report` gets each inspection result (e.g. to send it over the radio);
         `map_source` returns a fresh FieldMap for `refresh_map`."""
         self._fmap = fmap
-        self._map_block = field_map_to_dict(fmap)
+        self._map_block = map_block(fmap)
         self._robot = robot
         self._feed = feed
         self._camera = camera
@@ -530,7 +540,7 @@ class Engine:
         if not isinstance(fmap, FieldMap):
             raise DeviceError("the aerial source gave no field map")
         self._fmap = fmap
-        self._map_block = field_map_to_dict(fmap)
+        self._map_block = map_block(fmap)
         self._publish(MapEvent(self._clock.now(), self._map_block))
         if fmap.robot is not None and self._current is None:
             self._pose = fmap.robot
@@ -1402,6 +1412,15 @@ class Engine:
 
 
 # -- helpers ---------------------------------------------------------------------------------
+
+
+def map_block(fmap: FieldMap) -> Message:
+    """The snapshot's `map`: the `fieldwatch map --json` document plus each subfield's sensor."""
+    block = field_map_to_dict(fmap)
+    for sub in block.get("subfields", []):
+        cell = fmap.sensors.get(sub["id"])
+        sub["sensor"] = None if cell is None else [int(cell[0]), int(cell[1])]
+    return block
 
 
 def _ok(cid: Any, **fields: Any) -> Message:

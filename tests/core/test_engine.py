@@ -68,6 +68,7 @@ async def make_rig(
     settings: EngineSettings | None = None,
     localise: bool = False,
     camera_fail: int = 0,
+    map_source: Any = None,
     **robot_kw: Any,
 ) -> Rig:
     clock = ManualClock()
@@ -89,6 +90,7 @@ async def make_rig(
         settings=settings or EngineSettings(alarm=POLICY, camera_retry_delay_s=1.0),
         localise=(lambda: robot.true_pose) if localise else None,
         report=reported.append,
+        map_source=map_source,
     )
     rig = Rig(clock, fmap, robot, feed, camera, store, engine, {s.subfield: s for s in specs()})
     rig.reported = reported
