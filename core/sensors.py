@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import bisect
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from core.errors import InputError
@@ -152,11 +152,22 @@ def convert(sample: SensorSample, spec: SensorSpec) -> SensorReading:
     )
 
 
-def find_spec(sample: SensorSample, specs: Iterable[SensorSpec]) -> SensorSpec | None:
-    """The spec for a sample's node and channel; node matches by address or by name."""
+def find_spec(
+    sample: SensorSample,
+    specs: Iterable[SensorSpec],
+    names: Mapping[str, str] | None = None,
+) -> SensorSpec | None:
+    """The spec for a sample's node and channel.
+
+    A spec's node matches the sample's node (address or name, any case) or, through
+    `names` (address -> node identifier, as the feed learns them), the node's name.
+    """
     node = sample.node.upper()
+    alias = (names or {}).get(sample.node)
+    keys = {node} if alias is None else {node, alias.upper()}
+    channel = sample.channel.upper()
     for spec in specs:
-        if spec.node.upper() == node and spec.channel.upper() == sample.channel.upper():
+        if spec.node.upper() in keys and spec.channel.upper() == channel:
             return spec
     return None
 

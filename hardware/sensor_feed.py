@@ -21,6 +21,8 @@ from hardware.xbee import (
     FrameError,
     IOSampleFrame,
     ReceivePacket,
+    RemoteATCommand,
+    RemoteATResponse,
     TransmitRequest,
     TransmitStatus,
     encode_frame,
@@ -63,7 +65,12 @@ class XBeeSensorFeed:
     `call_soon_threadsafe`, and plain code through `iter_samples()` / `get()`. The port
     is reopened with backoff when the device goes away; `on_link('up'|'down')` says so.
     ADC counts are converted to pin volts with `adc_bits`/`vref_v` (XBee S2C: 10 bits,
-    1.2 V); `core.sensors.convert` redoes it with each sensor's own spec.
+    1.2 V); `core.sensors.convert` redoes it with each sensor's own spec. The supply
+    reading is scaled by `supply_scale_v` volts per count (millivolts on S2C and XBee 3).
+
+    In API modes the feed asks each new node for its node identifier once
+    (`resolve_names`, remote AT NI; see `node_names`) and for its RSSI at most every
+    `rssi_every_s` seconds (remote AT DB); later samples from it carry `rssi_dbm`.
     """
 
     def __init__(
@@ -79,6 +86,9 @@ class XBeeSensorFeed:
         timeout_s: float = 0.2,
         backoff: tuple[float, float] = (0.2, 5.0),
         queue_size: int = 1000,
+        supply_scale_v: float = 0.001,
+        resolve_names: bool = True,
+        rssi_every_s: float | None = 60.0,
     ) -> None:
         if mode not in MODES:
             raise InputError(f"unknown XBee mode {mode!r}: expected one of {', '.join(MODES)}")
@@ -107,6 +117,15 @@ class XBeeSensorFeed:
         self._replies_cv = threading.Condition()
         self._counts = {"samples": 0, "malformed": 0, "bad_lines": 0, "overflow": 0}
         self._text_dropped = 0
+        self.supply_scale_v = supply_scale_v
+        self.resolve_names = resolve_names
+        self.rssi_every_s = rssi_every_s
+        self._names: dict[str, str] = {}
+        self._rssi: dict[str, float] = {}
+        self._asked_name: set[str] = set()
+        self._asked_rssi: dict[str, float] = {}
+        self._queries: dict[int, tuple[str, str]] = {}
+        """Frame id -> (node, command) of our own remote AT queries."""
 
     # -- life cycle --------------------------------------------------------------------
     def start(self, *, connect: bool = True) -> XBeeSensorFeed:
@@ -153,6 +172,11 @@ class XBeeSensorFeed:
     def link_state(self) -> str:
         """'up' or 'down'."""
         return self._link_state
+
+    @property
+    def node_names(self) -> dict[str, str]:
+        """64-bit address -> node identifier (NI), for the nodes that answered."""
+        return dict(self._names)
 
     @property
     def stats(self) -> FeedStats:
@@ -319,26 +343,59 @@ class XBeeSensorFeed:
             return
         if isinstance(frame, IOSampleFrame):
             now = self.clock()
-            supply = frame.supply / 1000.0 if frame.supply is not None else None
+            node = frame.node
+            supply = frame.supply * self.supply_scale_v if frame.supply is not None else None
             for channel, raw in zip(frame.channels, frame.analog, strict=True):
                 self._emit(
                     SensorSample(
-                        node=frame.node,
+                        node=node,
                         channel=channel,
                         raw=raw,
                         volts=raw * self.vref_v / self.adc_full,
                         time_s=now,
                         supply_v=supply,
+                        rssi_dbm=self._rssi.get(node),
                     )
                 )
+            self._ask_about(frame.addr64, node)
         elif isinstance(frame, ReceivePacket):
             # A router in transparent mode: its serial text arrives as RF data.
             for line in frame.data.decode("ascii", errors="replace").splitlines():
                 self._on_line(line, sender=frame.node)
-        elif isinstance(frame, TransmitStatus | ATResponse):
+        elif isinstance(frame, RemoteATResponse) and frame.frame_id in self._queries:
+            self._answered(frame)
+        elif isinstance(frame, TransmitStatus | ATResponse | RemoteATResponse):
             with self._replies_cv:
                 self._replies[frame.frame_id] = frame
                 self._replies_cv.notify_all()
+
+    def _ask_about(self, addr64: int, node: str) -> None:
+        """Remote AT queries for a node's name (once) and RSSI (now and then)."""
+        asks = []
+        if self.resolve_names and node not in self._asked_name:
+            self._asked_name.add(node)
+            asks.append("NI")
+        if self.rssi_every_s is not None:
+            # A rate limit on our own radio traffic, not data time: the real clock is right.
+            now = time.monotonic()
+            last = self._asked_rssi.get(node)
+            if last is None or now - last >= self.rssi_every_s:
+                self._asked_rssi[node] = now
+                asks.append("DB")
+        for command in asks:
+            frame_id = next(self._frame_ids)
+            self._queries[frame_id] = (node, command)
+            with contextlib.suppress(DeviceError):  # link just dropped: ask next time
+                self._send(RemoteATCommand(frame_id, addr64, command, options=0).build())
+
+    def _answered(self, reply: RemoteATResponse) -> None:
+        node, command = self._queries.pop(reply.frame_id)
+        if reply.status != 0 or not reply.data:
+            return
+        if command == "NI":
+            self._names[node] = reply.data.decode("ascii", errors="replace").strip()
+        elif command == "DB":
+            self._rssi[node] = -float(reply.data[-1])
 
     def _feed_text(self, data: bytes) -> None:
         buf = self._text

@@ -87,7 +87,7 @@ def _print_readings(
     last_drops = (0, 0)
     for sample in _samples(feed, args.idle_timeout):
         stats = feed.stats
-        record = _record(sample, specs, stats)
+        record = _record(sample, specs, stats, feed.node_names)
         if args.json:
             print_json(record)
         else:
@@ -116,18 +116,23 @@ def _samples(feed: XBeeSensorFeed, idle_timeout_s: float | None) -> Iterator[Sen
 
 
 def _record(
-    sample: SensorSample, specs: tuple[SensorSpec, ...] | None, stats: FeedStats
+    sample: SensorSample,
+    specs: tuple[SensorSpec, ...] | None,
+    stats: FeedStats,
+    names: dict[str, str],
 ) -> dict[str, Any]:
     record: dict[str, Any] = {
         "time": iso_utc(sample.time_s),
         "node": sample.node,
+        "name": names.get(sample.node),
         "channel": sample.channel,
         "raw": sample.raw,
         "volts": round(sample.volts, 4),
         "supply_v": sample.supply_v,
+        "rssi_dbm": sample.rssi_dbm,
     }
     if specs is not None:
-        spec = find_spec(sample, specs)
+        spec = find_spec(sample, specs, names)
         record.update(subfield=None, sensor_v=None, vwc_pct=None, state=None)
         if spec is not None:
             try:
@@ -160,6 +165,10 @@ def _line(r: dict[str, Any]) -> str:
             text += f"  {r['subfield']:<4} {r['sensor_v']:5.2f} V  {r['vwc_pct']:5.1f} %"
     if r["supply_v"] is not None:
         text += f"  supply {r['supply_v']:.2f} V"
+    if r["rssi_dbm"] is not None:
+        text += f"  {r['rssi_dbm']:.0f} dBm"
+    if r["name"] is not None and r["name"] != r["node"]:
+        text += f"  ({r['name']})"
     return text
 
 

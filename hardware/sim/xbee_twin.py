@@ -46,6 +46,25 @@ DELIVERY_ADDRESS_NOT_FOUND = 0x24
 _READ_ONLY = frozenset({"HV", "VR", "SH", "SL", "MY", "AI", "OP", "OI", "%V", "DB", "NP"})
 
 
+def _router_params(router: SimRouter, interval_s: float) -> dict[str, bytes]:
+    """A router configured as docs/sensors.md says: its AD lines as ADC inputs (Dn=2)."""
+    addr = bytes.fromhex(router.addr64)
+    params = {
+        "NI": router.node_id.encode("ascii"),
+        "SH": addr[:4],
+        "SL": addr[4:],
+        "MY": router.addr16.to_bytes(2, "big"),
+        "IR": min(0xFFFF, round(interval_s * 1000)).to_bytes(2, "big"),
+        # A router's DB: the RSSI of the last packet it received (the coordinator's query).
+        "DB": bytes((min(255, abs(router.rssi_dbm)),)),
+        "DH": b"\x00\x00\x00\x00",
+        "DL": b"\x00\x00\x00\x00",
+    }
+    for k, channel in enumerate(ANALOG_CHANNELS):
+        params[f"D{k}"] = b"\x02" if channel in router.channels else b"\x00"
+    return params
+
+
 @dataclass(frozen=True)
 class SimRouter:
     """One simulated sensor node (a router sampling its AD lines)."""
@@ -55,6 +74,8 @@ class SimRouter:
     addr16: int
     node_id: str
     channels: tuple[str, ...] = ("AD1",)
+    rssi_dbm: int = -48
+    """Signal strength the coordinator measures for this router's packets (its DB reply)."""
 
 
 PinSource = Callable[[str, str, float], float]
@@ -130,14 +151,19 @@ class XBeeCoordinatorTwin:
             "D2": b"\x00",
             "D3": b"\x00",
             "%V": round((supply_v or 3.3) * 1000).to_bytes(2, "big"),
+            "DB": b"\x00",
         }
         """The coordinator's AT parameters, by two-letter name."""
-        self.remote_params: dict[str, dict[str, bytes]] = {r.addr64.upper(): {} for r in routers}
-        """Parameters set on each router through remote AT commands (0x17)."""
+        self.remote_params: dict[str, dict[str, bytes]] = {
+            r.addr64.upper(): _router_params(r, interval_s) for r in routers
+        }
+        """Each router's AT parameters, as remote AT commands (0x17) read and set them."""
         self.transmissions: list[tuple[str, bytes]] = []
         """(destination address, payload) of every transmit request (0x10) received."""
         self.at_log: list[ATCommand] = []
         """Every local AT command received, in order."""
+        self.remote_log: list[tuple[str, str]] = []
+        """(router address, command) of every remote AT command received, in order."""
         self.samples_sent = 0
         self.overflow_bytes = 0
         """Bytes not written because nobody read the pty and its buffer was full."""
@@ -277,6 +303,7 @@ class XBeeCoordinatorTwin:
             supply=supply,
         )
         self.send_frame(frame.build())
+        self.params["DB"] = bytes((min(255, abs(router.rssi_dbm)),))  # RSSI of the last packet
         self.samples_sent += 1
 
     def _text_line(self, router: SimRouter, channel: str, volts: float) -> str:
@@ -393,6 +420,7 @@ class XBeeCoordinatorTwin:
 
     def _handle_remote_at(self, cmd: RemoteATCommand) -> None:
         target = f"{cmd.addr64:016X}"
+        self.remote_log.append((target, cmd.command.upper()))
         router = next((r for r in self.routers if r.addr64.upper() == target), None)
         if router is None:
             status, addr16 = REMOTE_TX_FAILURE, 0xFFFE

@@ -99,6 +99,10 @@ def test_find_spec_by_address_or_name_and_channel() -> None:
     assert find_spec(SensorSample("0013a20040522baa", "AD1", 1, 0.0, 0.0), specs) is SPEC
     assert find_spec(SensorSample("NORTH-BED", "AD2", 1, 0.0, 0.0), specs) is specs[1]
     assert find_spec(SensorSample("north-bed", "AD1", 1, 0.0, 0.0), specs) is None
+    # In API mode samples carry addresses; the names the feed learnt map them to NI.
+    by_addr = SensorSample("0013A2004052C0DE", "AD2", 1, 0.0, 0.0)
+    assert find_spec(by_addr, specs) is None
+    assert find_spec(by_addr, specs, {"0013A2004052C0DE": "North-Bed"}) is specs[1]
 
 
 # --- alarm policy -----------------------------------------------------------------------

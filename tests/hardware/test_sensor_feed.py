@@ -17,7 +17,7 @@ from hardware.xbee import ReceivePacket, encode_frame
 
 ROUTERS = (
     SimRouter("0013A20040522BAA", 0x7D84, "S1", ("AD1",)),
-    SimRouter("0013A2004052C0DE", 0x1234, "S2", ("AD0", "AD2")),
+    SimRouter("0013A2004052C0DE", 0x1234, "S2", ("AD0", "AD2"), rssi_dbm=-61),
 )
 # Ground truth the twin samples: a distinct pin voltage per node and channel.
 TRUTH = {("S1", "AD1"): 0.512, ("S2", "AD0"): 0.250, ("S2", "AD2"): 1.100}
@@ -143,7 +143,16 @@ def test_unplug_and_replug(mode: str, api_mode: int) -> None:
             up_again.set()
 
     twin = XBeeCoordinatorTwin(ROUTERS, api_mode=api_mode, interval_s=0, source=source)
-    feed = XBeeSensorFeed(twin.port, mode, on_link=on_link, backoff=(0.05, 0.2), timeout_s=0.05)
+    feed = XBeeSensorFeed(
+        twin.port,
+        mode,
+        on_link=on_link,
+        backoff=(0.05, 0.2),
+        timeout_s=0.05,
+        # No queries of our own on the line: only the half frame can cause a bad frame.
+        resolve_names=False,
+        rssi_every_s=None,
+    )
     with twin, feed:
         twin.send_samples()
         take(feed, 3)
@@ -297,3 +306,31 @@ def test_service_may_start_before_the_radio_is_plugged(tmp_path) -> None:
             assert ups.wait(5)
             twin.send_samples()
             assert len(take(f, 3)) == 3
+
+
+def wait_for(predicate, timeout_s: float = 3.0) -> bool:  # type: ignore[no-untyped-def]
+    """Poll a condition set by the reader thread (real I/O on a pty: no clock to inject)."""
+    done = threading.Event()
+    for _ in range(int(timeout_s / 0.01)):
+        if predicate():
+            return True
+        done.wait(0.01)
+    return bool(predicate())
+
+
+@pytest.mark.parametrize("twin_feed", MODES[:2], indirect=True, ids=["api1", "api2"])
+def test_node_names_and_rssi_are_learnt_from_the_nodes(
+    twin_feed: tuple[XBeeCoordinatorTwin, XBeeSensorFeed],
+) -> None:
+    twin, feed = twin_feed
+    twin.send_samples()
+    first = take(feed, 3)
+    assert all(s.rssi_dbm is None for s in first)  # not asked yet
+    assert wait_for(lambda: len(feed.node_names) == 2)
+    assert feed.node_names == {ADDR["S1"]: "S1", ADDR["S2"]: "S2"}
+    twin.send_samples()
+    later = take(feed, 3)
+    assert {(s.node, s.rssi_dbm) for s in later} == {(ADDR["S1"], -48.0), (ADDR["S2"], -61.0)}
+    assert sorted(twin.remote_log) == sorted(
+        [(ADDR["S1"], "NI"), (ADDR["S1"], "DB"), (ADDR["S2"], "NI"), (ADDR["S2"], "DB")]
+    )  # once each: names are asked once, RSSI at most once a minute
