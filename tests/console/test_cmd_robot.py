@@ -1,0 +1,167 @@
+"""`fieldwatch robot` end to end: the real CLI against the Firebird twin on a real pty."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from console.cli import main
+from core.grid import Pose
+from core.robot import RobotSpec
+from hardware.serialport import open_serial
+from hardware.sim.firebird_twin import FirebirdTwin
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(params=["keypad", "position"])
+def twin(request):
+    # Real time (the CLI drives with the wall clock): keep the moves short.
+    with FirebirdTwin(
+        request.param, spec=RobotSpec(protocol=request.param), start_pose=Pose(0.0, 0.0, 0.0)
+    ) as t:
+        yield t
+
+
+def robot(twin: FirebirdTwin, *argv: str) -> int:
+    return main(["robot", *argv, "--port", twin.port, "--protocol", twin.protocol])
+
+
+def test_ping(twin, capsys):
+    assert robot(twin, "ping") == 0
+    out = capsys.readouterr().out
+    assert "answers" in out and twin.protocol in out
+    wire = [e.what for e in twin.events()]
+    assert wire == (["rx 5"] if twin.protocol == "keypad" else ["rx PING"])
+
+
+def test_forward_json_matches_the_true_pose(twin, capsys):
+    assert robot(twin, "forward", "60", "--json") == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["action"] == "forward" and doc["command"] == {"op": "forward", "mm": 60.0}
+    assert doc["completed"] is True and doc["reason"] is None
+    truth = twin.true_pose
+    assert doc["done"] == pytest.approx(truth.x_mm, abs=6.0)
+    assert doc["pose"]["x_mm"] == pytest.approx(truth.x_mm, abs=6.0)
+    assert truth.x_mm == pytest.approx(60.0, abs=12.0)
+
+
+def test_back_and_turn(twin, capsys):
+    assert robot(twin, "back", "40") == 0
+    assert twin.true_pose.x_mm == pytest.approx(-40.0, abs=12.0)
+    assert robot(twin, "turn", "-30") == 0
+    assert twin.true_pose.heading_deg == pytest.approx(-30.0, abs=8.0)
+    lines = capsys.readouterr().out.splitlines()
+    assert "back 40 mm" in lines[0] and "completed" in lines[0]
+    assert "turn 30 deg" in lines[1] and "did -" in lines[1]
+
+
+def test_stop_and_buzz(twin, capsys):
+    assert robot(twin, "stop") == 0
+    assert robot(twin, "buzz") == 0
+    wire = [e.what for e in twin.events()]
+    if twin.protocol == "keypad":
+        assert wire == ["rx 5", "rx 5", "rx 7", "rx 9"]
+    else:
+        assert wire == ["rx S", "rx PING", "rx BUZZ 300"]
+
+
+def test_battery(twin, capsys):
+    if twin.protocol == "keypad":
+        assert robot(twin, "battery") == 2
+        assert "cannot report its battery" in capsys.readouterr().err
+    else:
+        assert robot(twin, "battery", "--json") == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert doc["battery_v"] == pytest.approx(twin.battery_v, abs=0.01)
+
+
+def test_silent_robot_is_exit_1_with_a_clear_line(twin, capsys):
+    twin.faults.dead = True
+    assert robot(twin, "ping") == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "did not answer a ping" in err and twin.port in err
+
+
+def test_no_echo_during_a_move_is_exit_1_and_the_robot_is_stopped(twin, capsys):
+    twin.faults.no_echo = True
+    assert robot(twin, "forward", "100") == 1
+    err = capsys.readouterr().err
+    assert "after a retry" in err and "stop sent" in err
+    # The final stop is on the wire when the command exits; the twin acts on it at once.
+    deadline = time.monotonic() + 2.0
+    while twin.moving is not None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert twin.moving is None
+    received = [e.what for e in twin.events() if e.what.startswith("rx ")]
+    assert received[-1] in ("rx 5", "rx S")
+
+
+def test_missing_port_is_exit_2_one_line(tmp_path, capsys):
+    missing = str(tmp_path / "ttyUSB3")
+    assert main(["robot", "ping", "--port", missing]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no such serial port" in err and missing in err
+
+
+def test_busy_port_is_exit_2(twin, capsys):
+    holder = open_serial(twin.port)
+    try:
+        assert robot(twin, "ping") == 2
+        assert "busy" in capsys.readouterr().err
+    finally:
+        holder.close()
+
+
+@pytest.mark.skipif(shutil.which("unshare") is None, reason="needs unshare(1)")
+def test_permission_denied_is_exit_2_with_the_dialout_hint(tmp_path):
+    import os
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    os.chmod(path, 0o000)
+    try:
+        result = subprocess.run(
+            ["unshare", "-U", sys.executable, "-m", "console.cli", "robot", "ping", "--port", path],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=REPO,
+            check=False,
+        )
+    finally:
+        os.close(master)
+        os.close(slave)
+    if "unshare" in result.stderr and result.returncode != 2:
+        pytest.skip(f"user namespaces not available: {result.stderr.strip()}")
+    assert result.returncode == 2
+    assert "permission denied" in result.stderr and "'dialout' group" in result.stderr
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["forward"], "needs an amount"),
+        (["forward", "abc"], "not a number"),
+        (["back", "-5"], "must be positive"),
+        (["ping", "12"], "takes no amount"),
+        (["turn", "nan"], "not a number"),
+    ],
+)
+def test_bad_arguments_are_exit_2(argv, words, capsys):
+    assert main(["robot", *argv, "--port", "sim"]) == 2
+    assert words in capsys.readouterr().err
+
+
+def test_simulated_robot(capsys):
+    assert main(["robot", "turn", "90", "--port", "sim", "--protocol", "position", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["done"] == pytest.approx(22 * 4.09, abs=0.05)  # whole encoder pulses
