@@ -50,34 +50,43 @@ def reference(frame: np.ndarray, p: Profile) -> float:
     return float(np.polyval(p.coefficients, min(max(g, lo), hi)))
 
 
-def median_ms(fn: Callable[[], object]) -> float:
-    fn()
-    per_repeat = []
+def median_ms(fns: dict[str, Callable[[], object]]) -> dict[str, float]:
+    """Median ms per call of each function, their repeats interleaved so load hits all alike."""
+    per_repeat: dict[str, list[float]] = {name: [] for name in fns}
+    for fn in fns.values():
+        fn()
     for _ in range(REPEATS):
-        t0 = time.perf_counter()
-        for _ in range(CALLS):
-            fn()
-        per_repeat.append((time.perf_counter() - t0) / CALLS * 1e3)
-    return statistics.median(per_repeat)
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(CALLS):
+                fn()
+            per_repeat[name].append((time.perf_counter() - t0) / CALLS * 1e3)
+    return {name: statistics.median(times) for name, times in per_repeat.items()}
 
 
 @pytest.mark.parametrize("size", [(1920, 1080), (640, 480)], ids=["1080p", "vga"])
 def test_moisture_estimate_speed(size: tuple[int, int]) -> None:
     p = default_profile()
     frame = render_soil(30.0, size=size, clutter=0.2, shadows=0.1, noise=3.0, seed=1).frame
-    ours = median_ms(lambda: estimate(frame, p))
-    ours_full = median_ms(lambda: estimate(frame, p, max_work_pixels=None))
-    ref = median_ms(lambda: reference(frame, p))
     card_frame = render_soil(30.0, size=size, clutter=0.2, card=True, seed=1).frame
-    ours_card = median_ms(lambda: estimate(card_frame, replace(p, normalization="card")))
-    ours_light = median_ms(lambda: estimate(frame, replace(p, normalization="lightness")))
+    card, lightness = replace(p, normalization="card"), replace(p, normalization="lightness")
+    ms = median_ms(
+        {
+            "ours": lambda: estimate(frame, p),
+            "reference": lambda: reference(frame, p),
+            "full": lambda: estimate(frame, p, max_work_pixels=None),
+            "card": lambda: estimate(card_frame, card),
+            "lightness": lambda: estimate(frame, lightness),
+        }
+    )
+    ours, ref = ms["ours"], ms["reference"]
     e, r = estimate(frame, p), reference(frame, p)
     target = TARGET_MS[size]
     w, h = size
     print(
         f"\nmoisture estimate {w}x{h}: {ours:.2f} ms (target < {target:g} ms)"
-        f" | full-resolution {ours_full:.2f} ms | plain per-step OpenCV reference {ref:.2f} ms"
-        f" | card {ours_card:.2f} ms | lightness {ours_light:.2f} ms"
+        f" | plain per-step OpenCV reference {ref:.2f} ms | ours at full resolution"
+        f" {ms['full']:.2f} ms | card {ms['card']:.2f} ms | lightness {ms['lightness']:.2f} ms"
         f" | VWC {e.vwc_pct:.2f} % vs reference {r:.2f} %"
     )
     # Same answer as the plain steps (the margin at mask edges moves it a little) ...

@@ -131,3 +131,12 @@ def test_invalid_profile_names_the_key(photos: dict, tmp_path: Path) -> None:
 def test_no_image_and_no_camera_and_missing_camera(tmp_path: Path) -> None:
     _one_line_error(run_cli("moisture"), "IMAGE")
     _one_line_error(run_cli("moisture", "--camera", str(tmp_path / "nocam")), "nocam")
+
+
+def test_camera_that_gives_no_frame_is_a_device_fault() -> None:
+    out = run_cli("moisture", "--camera", "99", "--timeout", "0.5", "--json")
+    assert out.returncode == 1
+    assert out.stdout == ""
+    assert "Traceback" not in out.stderr
+    # OpenCV may log its own warnings first; fieldwatch's own message is the last line.
+    assert out.stderr.strip().splitlines()[-1].startswith("fieldwatch: camera 99")
