@@ -20,7 +20,7 @@ from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
-from textual.widgets import Footer
+from textual.widgets import Footer, Static
 from textual.worker import Worker
 
 from console.client import EngineClient, Message
@@ -30,7 +30,7 @@ from console.widgets.event_log import EventLog
 from console.widgets.field_map import FieldMapPanel
 from console.widgets.model import MOVING_STATES, ConsoleState, Inspection
 from console.widgets.robot import RobotPanel
-from console.widgets.sensors import SensorsTable
+from console.widgets.sensors import SensorsTable, header_line
 from console.widgets.status import StatusLine
 
 ClientFactory = Callable[[], EngineClient]
@@ -74,7 +74,8 @@ class FieldwatchApp(App[int]):
     CSS = """
     Screen { layout: vertical; }
     #sensors-box { height: auto; border: round $primary; }
-    #sensors { max-height: 45vh; }
+    #sensors { height: 3; }
+    #sensors-header { height: 1; text-style: bold; color: $text-muted; }
     #lower { height: 1fr; }
     #map { width: 1fr; min-width: 24; border: round $primary; }
     #side { width: 46; }
@@ -142,6 +143,7 @@ class FieldwatchApp(App[int]):
     def compose(self) -> ComposeResult:
         yield self._status
         with self._sensors_box:
+            yield Static(header_line(), id="sensors-header", markup=False)
             yield self._table
         with Horizontal(id="lower"):
             yield self._map
@@ -167,6 +169,12 @@ class FieldwatchApp(App[int]):
 
     def on_resize(self) -> None:
         self.set_class(self.size.width >= 120, "wide")
+        self._fit_table()
+
+    def _fit_table(self) -> None:
+        # Every row when they fit in 40% of the screen, else that much (the table scrolls).
+        rows = max(1, self._table.row_count)
+        self._table.styles.height = min(rows, max(3, int(self.size.height * 0.4)))
 
     # -- engine and connection ---------------------------------------------------------
 
@@ -248,6 +256,8 @@ class FieldwatchApp(App[int]):
     def _send_later(self, cmd: Message, note: str | None = None) -> None:
         if note:
             self.state.note(note)
+            # A key press shows at once, not at the next tick.
+            self._drain()
         self.run_worker(self.send(cmd), group="commands")
 
     # -- redraw ------------------------------------------------------------------------
@@ -281,6 +291,7 @@ class FieldwatchApp(App[int]):
         table = self._table
         if rebuilt:
             table.rebuild(state)
+            self._fit_table()
         elif rows:
             table.update_rows(state, rows)
         now = monotonic()
@@ -391,7 +402,9 @@ class FieldwatchApp(App[int]):
 
     def action_toggle_auto(self) -> None:
         on = not self.state.auto_dispatch
-        self._send_later({"cmd": "auto_dispatch", "on": on})
+        self._send_later(
+            {"cmd": "auto_dispatch", "on": on}, f"auto-dispatch {'on' if on else 'off'} requested"
+        )
 
     def action_refresh_map(self) -> None:
         self._send_later({"cmd": "refresh_map"}, "aerial map refresh requested")

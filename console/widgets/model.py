@@ -24,8 +24,9 @@ MOVING_STATES = frozenset({"driving", "inspecting", "returning"})
 ENDED_MISSION_STATES = frozenset({"finished", "done", "aborted", "failed", "interrupted"})
 HISTORY_WINDOW_S = 6 * 3600.0
 """How far back the per-subfield trend reaches (engine time)."""
-HISTORY_POINTS = 720
-"""Readings kept per subfield for the trend; older ones are dropped first."""
+HISTORY_STEP_S = 60.0
+"""Readings closer than this to the trend's last point replace it (bounded by time, not rate)."""
+HISTORY_POINTS = int(HISTORY_WINDOW_S / HISTORY_STEP_S) + 1
 LOG_LINES = 500
 
 
@@ -346,7 +347,11 @@ class ConsoleState:
         view.sensor_v = _num(m.get("sensor_v")) if current else None
         view.reading_s = t
         if vwc is not None and t is not None and current:
-            view.history.append((t, vwc))
+            history = view.history
+            if history and t - history[-1][0] < HISTORY_STEP_S:
+                history[-1] = (history[-1][0], vwc)
+            else:
+                history.append((t, vwc))
 
     def _on_alarm(self, m: Message, t: float | None) -> None:
         view = self._subfield(m)

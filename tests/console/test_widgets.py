@@ -24,7 +24,7 @@ def state_after(*messages: dict) -> ConsoleState:
 
 
 def cells_text(state: ConsoleState, sid: str) -> list[str]:
-    return [c.plain.strip() for c in sensor_cells(state.subfields[sid], state.now_s)]
+    return [text.strip() for text, _ in sensor_cells(state.subfields[sid], state.now_s)]
 
 
 # -- sparkline ---------------------------------------------------------------------------
