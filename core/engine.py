@@ -19,7 +19,7 @@ import math
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -61,6 +61,9 @@ from core.sensors import (
     convert,
 )
 
+if TYPE_CHECKING:
+    from core.config import Config
+
 log = logging.getLogger("fieldwatch.engine")
 
 MissionKind = Literal["inspect", "dock"]
@@ -77,7 +80,7 @@ class EngineSettings:
     auto_dispatch: bool = True
     cooldown_s: float = 6 * 3600.0
     """After a false alarm, no automatic re-dispatch of that subfield for this long..."""
-    refall_margin_pct: float = 3.0
+    refall_margin_pct: float = 5.0
     """...unless its sensor falls this much below the reading that raised the alarm."""
     viewpoints: int = 3
     """Viewpoints per inspected subfield; `quick` uses one."""
@@ -110,6 +113,26 @@ class EngineSettings:
     """Finished missions listed in the snapshot."""
     history_kept: int = 500
     """Inspection results kept in memory for the `history` command when there is no store."""
+
+    @classmethod
+    def from_config(cls, config: Config, **overrides: Any) -> EngineSettings:
+        """The settings a `core.config.Config` asks for (keyword overrides win)."""
+        spec = config.robot.spec
+        values: dict[str, Any] = {
+            "alarm": config.alarm,
+            "auto_dispatch": config.dispatch.auto,
+            "cooldown_s": config.dispatch.cooldown_s,
+            "refall_margin_pct": config.dispatch.refall_margin_pct,
+            "viewpoints": config.moisture.viewpoints,
+            "quick": config.moisture.quick,
+            "camera_timeout_s": config.camera.timeout_s,
+            "camera_retries": config.camera.retries,
+            "low_battery_v": spec.low_battery_v,
+            "heartbeat_s": spec.heartbeat_s,
+            "max_leg_mm": spec.max_leg_mm,
+        }
+        values.update(overrides)
+        return cls(**values)
 
 
 class Subscription:
@@ -340,6 +363,7 @@ class Engine:
     async def stop(self) -> None:
         """Stop the robot and the engine's tasks; pending readings are stored first."""
         self._stop_reason = self._stop_reason or _Stopped("aborted", "engine stopped")
+        current = self._current  # cancelling the runner clears it
         with contextlib.suppress(DeviceError):
             await self._robot.stop()
         for t in self._tasks:
@@ -349,9 +373,9 @@ class Engine:
                 await t
         self._tasks = []
         self._flush()
-        if self._current is not None:
-            self._end_mission(self._current, "aborted", "engine stopped")
-            self._current = None
+        if current is not None:
+            self._end_mission(current, "aborted", "engine stopped")
+        self._current = None
         for mid in list(self._queue):
             self._end_mission(self._missions[mid], "aborted", "engine stopped")
         self._queue.clear()
@@ -704,6 +728,10 @@ class Engine:
             except DeviceError as exc:
                 self._set_link("sensors", "down")
                 self._fault("sensors", str(exc))
+            except Exception as exc:  # a broken adapter must not end monitoring for good
+                log.exception("sensor feed failed")
+                self._set_link("sensors", "down")
+                self._fault("sensors", f"feed failed: {type(exc).__name__}: {exc}")
             await self._clock.sleep(backoff)
             backoff = min(backoff * 2, 30.0)
 
@@ -1247,8 +1275,8 @@ class Engine:
                 out = self._report(result)
                 if inspect.isawaitable(out):
                     asyncio.ensure_future(out).add_done_callback(self._report_done)
-            except FieldwatchError as exc:
-                self._fault("report", str(exc))
+            except Exception as exc:  # reporting is optional: never at the cost of the mission
+                self._fault("report", f"verdict not reported: {exc}")
 
     def _report_done(self, fut: asyncio.Future[Any]) -> None:
         if not fut.cancelled() and fut.exception() is not None:
@@ -1292,23 +1320,27 @@ class Engine:
     async def _ticker(self) -> None:
         while True:
             await self._clock.sleep(self.settings.tick_s)
-            now = self._clock.now()
-            for sub in self._subs.values():
-                ch = sub.tracker.check(now)
-                if ch is not None:
-                    self._store_call("add_alarm", ch)
-                    self._on_alarm(sub, ch)
-                elif (
-                    sub.tracker.state == "dry"
-                    and sub.cooldown_until is not None
-                    and now >= sub.cooldown_until
-                ):
-                    self._maybe_dispatch(sub, sub.tracker.vwc_pct)
-            if self._current is None:
-                await self._heartbeat(now)
-                await self._poll_battery()
-                if self._queue and not self._battery_low():
-                    self._wake_runner.set()
+            try:
+                await self._tick()
+            except Exception as exc:  # housekeeping must survive a bad adapter or a bug
+                log.exception("engine tick failed")
+                self._fault("engine", f"housekeeping failed: {type(exc).__name__}: {exc}")
+
+    async def _tick(self) -> None:
+        """Stale readings, cooldowns that ran out, and (while idle) heartbeat and battery."""
+        now = self._clock.now()
+        for sub in self._subs.values():
+            ch = sub.tracker.check(now)
+            if ch is not None:
+                self._store_call("add_alarm", ch)
+                self._on_alarm(sub, ch)
+            elif sub.tracker.state == "dry" and now >= (sub.cooldown_until or math.inf):
+                self._maybe_dispatch(sub, sub.tracker.vwc_pct)
+        if self._current is None:
+            await self._heartbeat(now)
+            await self._poll_battery()
+            if self._queue and not self._battery_low():
+                self._wake_runner.set()
 
     async def _heartbeat(self, now: float) -> None:
         hb = self.settings.heartbeat_s

@@ -10,7 +10,7 @@ import pytest
 from test_engine import at_dock, make_rig
 from test_engine_fixtures import make_field, wait_for
 
-from core.engine import Engine
+from core.engine import Engine, EngineSettings
 
 MALFORMED: list[tuple[Any, str]] = [
     ("inspect S1", "JSON object"),
@@ -113,3 +113,20 @@ async def test_refresh_map_replaces_the_map_and_tells_clients() -> None:
     assert ev and ev[0]["map"]["navigable"][15][3:10] == "0" * 7
     assert rig.engine.snapshot_message()["map"]["navigable"][15][3:10] == "0" * 7
     await rig.engine.stop()
+
+
+def test_settings_follow_the_configuration() -> None:
+    from core.config import CameraConfig, Config, DispatchConfig, MoistureConfig
+    from core.sensors import AlarmPolicy
+
+    cfg = replace(
+        Config.simulated(),
+        dispatch=DispatchConfig(auto=False, cooldown_s=600.0, refall_margin_pct=2.5),
+        moisture=MoistureConfig(viewpoints=5),
+        camera=CameraConfig(retries=4),
+        alarm=AlarmPolicy(threshold_pct=18.0),
+    )
+    s = EngineSettings.from_config(cfg, tick_s=2.0)
+    assert (s.auto_dispatch, s.cooldown_s, s.refall_margin_pct) == (False, 600.0, 2.5)
+    assert (s.viewpoints, s.camera_retries, s.alarm.threshold_pct) == (5, 4, 18.0)
+    assert s.low_battery_v == cfg.robot.spec.low_battery_v and s.tick_s == 2.0
