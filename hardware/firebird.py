@@ -661,8 +661,22 @@ class AsyncFirebird:
         self._mover = ThreadPoolExecutor(max_workers=1, thread_name_prefix="firebird-move")
 
     async def move(self, command: Command) -> MoveOutcome:
+        """Execute one command in the mover thread.
+
+        Cancelling the awaiting task stops the robot (the thread's move then ends with
+        reason `abort`); it never leaves the robot driving unattended.
+        """
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._mover, self.driver.move, command)
+        future = loop.run_in_executor(self._mover, self.driver.move, command)
+        try:
+            return await asyncio.shield(future)
+        except asyncio.CancelledError:
+            loop.run_in_executor(None, self._stop_quietly)
+            raise
+
+    def _stop_quietly(self) -> None:
+        with contextlib.suppress(DeviceError):
+            self.driver.stop()
 
     async def stop(self) -> None:
         await asyncio.to_thread(self.driver.stop)

@@ -42,7 +42,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--protocol",
         choices=("keypad", "position"),
-        help="keypad: stock NEX/e-Yantra firmware (default); position: encoder firmware",
+        help="keypad: stock NEX/e-Yantra firmware (the default without --config); "
+        "position: encoder firmware (docs/robot.md)",
     )
     p.add_argument("--baud", type=int, help="baud rate (default 9600)")
     p.add_argument("--config", help="fieldwatch TOML config: [robot] port and description")

@@ -566,3 +566,23 @@ async def test_async_robot_link_estop_does_not_wait_for_the_move():
         out = await robot.move(Rotate(-20))
         assert out.completed and robot.pose.heading_deg == pytest.approx(-20.45, abs=0.1)
         await robot.stop()
+
+
+async def test_cancelling_an_async_move_stops_the_robot():
+    with rig("position") as (twin, driver, _):
+        robot = AsyncFirebird(driver)
+        task = asyncio.create_task(robot.move(Forward(3000)))
+        for _ in range(500):
+            if twin.moving == "F":
+                break
+            await asyncio.sleep(0.005)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        for _ in range(500):
+            if twin.moving is None:
+                break
+            await asyncio.sleep(0.005)
+        assert twin.moving is None
+        assert "rx S" in rx(twin)
+        await robot.close()
