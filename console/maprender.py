@@ -13,6 +13,7 @@ soil, and `#` otherwise; path marks, viewpoints and the robot survive shrinking.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 
@@ -140,7 +141,7 @@ def render_map(
         text.append("".join(row_chars.tolist()))
         cuts = np.flatnonzero(np.diff(row_code)) + 1
         bounds = [0, *cuts.tolist(), len(row_code)]
-        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        for a, b in itertools.pairwise(bounds):
             text.stylize(styles[int(row_code[a])], start + a, start + b)
         text.append("\n")
     if legend:

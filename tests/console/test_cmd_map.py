@@ -1,0 +1,156 @@
+"""`fieldwatch map` end to end in a subprocess: render, summary, JSON, exit codes, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from hardware.sim.aerial_image import paper_scene, pose_on_path, render_aerial
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "console", "map", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+@pytest.fixture(scope="module")
+def photo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    scene = paper_scene(
+        robot=pose_on_path(paper_scene(), 0.6),
+        zoom=0.6,
+        rotation_deg=12,
+        tilt_deg=10,
+        noise_sigma=5,
+        clutter=1,
+        jpeg_quality=85,
+    )
+    image, truth = render_aerial(scene)
+    path = tmp_path_factory.mktemp("aerial") / "field.jpg"
+    cv2.imwrite(str(path), image, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    return path, truth
+
+
+def test_text_render_and_summary(photo: tuple[Path, object]) -> None:
+    path, truth = photo
+    out = run_cli(str(path))
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    grid = lines[:32]
+    assert all(len(line) == 40 for line in grid)
+    assert set("".join(grid)) <= set(".#12345R")
+    assert sum(line.count("R") for line in grid) == 1
+    r = next(i for i, line in enumerate(grid) if "R" in line)
+    c = grid[r].index("R")
+    assert (r, c) == (int(truth.robot.y_mm // 50), int(truth.robot.x_mm // 50))
+    # Corner cells are soil of S1, S2, S4, S5; the middle is S3.
+    assert (grid[0][0], grid[0][-1], grid[-1][0], grid[-1][-1], grid[16][20]) == tuple("12453")
+    text = out.stdout
+    assert "grid 32 x 40 cells of 50 mm" in text
+    for k in range(1, 6):
+        assert f"S{k}" in text
+    assert "viewpoints" in text and "(marker)" in text
+    assert out.stderr == ""
+
+
+def test_json_document(photo: tuple[Path, object]) -> None:
+    path, truth = photo
+    out = run_cli(str(path), "--json")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)  # exactly one document
+    assert doc["rows"] == 32 and doc["cols"] == 40
+    assert doc["cell_mm"] == 50 and doc["field_mm"] == [2000, 1600]
+    assert len(doc["navigable"]) == 32 and all(len(r) == 40 for r in doc["navigable"])
+    assert set("".join(doc["navigable"])) == {"0", "1"}
+    assert len(doc["soil"]) == 32 and set("".join(doc["soil"])) <= set("012345")
+    assert [s["id"] for s in doc["subfields"]] == ["S1", "S2", "S3", "S4", "S5"]
+    for s in doc["subfields"]:
+        assert len(s["centroid"]) == 2 and s["viewpoints"] and s["cells"]
+        for r, c in s["viewpoints"]:
+            assert doc["navigable"][r][c] == "1"
+    robot = doc["robot"]
+    assert robot["cell"] == [int(truth.robot.y_mm // 50), int(truth.robot.x_mm // 50)]
+    assert abs(robot["heading_deg"] - truth.robot.heading_deg) < 3
+    assert np.abs(np.array(doc["corners_px"]) - truth.corners_px).max() < 3
+    assert doc["dock"] is not None and doc["navigable"][doc["dock"][0]][doc["dock"][1]] == "1"
+    assert doc["sensors"] == {}
+
+
+def test_options_change_the_grid(photo: tuple[Path, object]) -> None:
+    path, _truth = photo
+    out = run_cli(
+        str(path), "--json", "--cell-mm", "100", "--robot-mm", "100", "--dock", "1000,1500"
+    )
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert (doc["rows"], doc["cols"], doc["cell_mm"]) == (16, 20, 100)
+    assert doc["dock"] == [15, 10]
+    strict = json.loads(run_cli(str(path), "--json", "--threshold", "254").stdout)
+    assert set("".join(strict["navigable"])) == {"0"}
+
+
+def test_other_field_size(tmp_path: Path) -> None:
+    image, _truth = render_aerial(paper_scene(field_mm=(3000.0, 1200.0), zoom=0.75))
+    path = tmp_path / "wide.png"
+    cv2.imwrite(str(path), image)
+    doc = json.loads(run_cli(str(path), "--json", "--field-mm", "3000x1200").stdout)
+    assert (doc["rows"], doc["cols"], doc["field_mm"]) == (24, 60, [3000, 1200])
+
+
+def one_line_error(out: subprocess.CompletedProcess[str], status: int, *words: str) -> None:
+    assert out.returncode == status, (out.returncode, out.stderr)
+    assert out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert "Traceback" not in out.stderr
+    for word in words:
+        assert word in lines[0]
+
+
+def test_missing_image(tmp_path: Path) -> None:
+    one_line_error(run_cli(str(tmp_path / "nope.png")), 2, "nope.png", "no such")
+
+
+def test_unreadable_image(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.jpg"
+    bad.write_bytes(b"this is no jpeg")
+    one_line_error(run_cli(str(bad)), 2, "bad.jpg", "not a readable image")
+
+
+def test_no_field_in_image(tmp_path: Path) -> None:
+    blank = tmp_path / "lawn.png"
+    cv2.imwrite(str(blank), np.full((480, 640, 3), (60, 140, 80), np.uint8))
+    one_line_error(run_cli(str(blank)), 2, "no field")
+    one_line_error(run_cli(str(blank), "--json"), 2, "no field")
+
+
+@pytest.mark.parametrize(
+    ("args", "word"),
+    [
+        (["--field-mm", "2000"], "--field-mm"),
+        (["--field-mm", "0x1600"], "--field-mm"),
+        (["--field-mm", "axb"], "--field-mm"),
+        (["--cell-mm", "-5"], "--cell-mm"),
+        (["--cell-mm", "abc"], "--cell-mm"),
+        (["--min-white", "2"], "--min-white"),
+        (["--threshold", "300"], "--threshold"),
+        (["--dock", "12"], "--dock"),
+    ],
+)
+def test_malformed_options(photo: tuple[Path, object], args: list[str], word: str) -> None:
+    path, _truth = photo
+    one_line_error(run_cli(str(path), *args), 2, word)
+
+
+def test_cell_smaller_than_a_pixel_is_an_input_error(photo: tuple[Path, object]) -> None:
+    path, _truth = photo
+    one_line_error(run_cli(str(path), "--cell-mm", "2"), 2, "cell size")
