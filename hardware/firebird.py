@@ -330,7 +330,10 @@ class FirebirdDriver:
     def _keypad_stop(self) -> float | None:
         """Send stop until echoed (one retry); the echo's arrival time, or None."""
         for _attempt in range(2):
-            self._write(KEY_STOP)
+            try:
+                self._write(KEY_STOP)
+            except LinkFault:
+                return None  # the caller accounts the time driven and reports the fault
             at = self._await_stop_echo(self._clock() + self.spec.ack_timeout_s)
             if at is not None:
                 return at

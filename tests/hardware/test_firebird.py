@@ -533,6 +533,20 @@ def test_unplug_and_replug_under_the_driver():
         assert driver.move(Forward(50)).completed
 
 
+def test_keypad_unplug_mid_move_accounts_the_time_driven():
+    with rig("keypad") as (twin, driver, _):
+        t, box = _run_in_thread(lambda: driver.move(Forward(400)))
+        assert wait_for(lambda: twin.true_pose.x_mm > START.x_mm + 50, 5.0)
+        twin.unplug()  # the stop at the end of the leg cannot get through
+        t.join(10)
+        error = box.get("error")
+        assert isinstance(error, LinkFault) and "may be moving" in str(error)
+        assert driver.pose_uncertain
+        # The robot kept driving (nothing could stop it); the driver's estimate is at
+        # least the timed leg, not the start.
+        assert driver.pose.x_mm >= START.x_mm + 350
+
+
 def test_unplug_during_a_move_is_a_link_fault_not_a_hang():
     with rig("position") as (twin, driver, _):
         t, box = _run_in_thread(lambda: driver.move(Forward(1000)))
