@@ -29,7 +29,7 @@ def test_help_lists_every_command_of_the_contract() -> None:
 
 
 def test_unknown_option_is_one_line_and_status_2() -> None:
-    out = run_cli("map", "--no-such-option")
+    out = run_cli("map", "field.png", "--no-such-option")
     assert out.returncode == 2
     assert len(out.stderr.strip().splitlines()) == 1
     assert "--no-such-option" in out.stderr
