@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
+from rich.cells import cell_len
+from rich.console import Group
 from rich.text import Text
 from textual.events import Resize
 from textual.widgets import Static
@@ -11,6 +14,8 @@ from textual.widgets import Static
 from console.maprender import render_map
 from console.widgets.model import ConsoleState
 from core.grid import FieldMap, field_map_from_dict
+
+MIN_GRID_ROWS = 3
 
 
 def map_arguments(state: ConsoleState) -> dict[str, Any]:
@@ -22,7 +27,30 @@ def map_arguments(state: ConsoleState) -> dict[str, Any]:
         "viewpoints": mission.viewpoints if mission else (),
         "robot": state.robot.pose,
         "states": state.states(),
+        "arrows": True,
     }
+
+
+def fit_map(fmap: FieldMap, cols: int, rows: int, **args: Any) -> tuple[Text, Text]:
+    """(grid, legend) of `render_map` so that both fit `cols` x `rows` (pure).
+
+    The grid is cropped, never wrapped; the legend wraps to the width. The grid gets the
+    rows the legend leaves (it is shrunk further when the legend needs more).
+    """
+    grid_rows = rows
+    while True:
+        grid = render_map(fmap, max_size=(cols, grid_rows), legend=False, **args)
+        full = render_map(fmap, max_size=(cols, grid_rows), legend=True, **args)
+        n = len(grid.plain.split("\n"))
+        legend = Text("\n").join(full.split("\n", allow_blank=True)[n:])
+        legend.rstrip()
+        legend.no_wrap = False
+        height = n + sum(
+            max(1, math.ceil(cell_len(line) / cols)) for line in legend.plain.split("\n")
+        )
+        if height <= rows or grid_rows <= MIN_GRID_ROWS:
+            return grid, legend
+        grid_rows = max(MIN_GRID_ROWS, grid_rows - (height - rows))
 
 
 class FieldMapPanel(Static):
@@ -38,22 +66,29 @@ class FieldMapPanel(Static):
         self._map_version = -1
         self._last_key: Any = None
         self._state: ConsoleState | None = None
-        self.text: Text = Text()
-        """What the panel shows now."""
+        self.grid = Text()
+        """The grid the panel shows now (rows of characters, see console.maprender)."""
+        self.legend = Text()
+
+    @property
+    def text(self) -> str:
+        """Plain text of what the panel shows."""
+        return self.grid.plain + "\n" + self.legend.plain
 
     def show(self, state: ConsoleState) -> None:
         self._state = state
         if state.map is None:
-            self._set(Text("no field map yet", style="dim"), None)
+            self._set(Text("no field map yet", style="dim"), Text(), None)
             return
         if state.map_version != self._map_version:
             self._fmap = field_map_from_dict(state.map)
             self._map_version = state.map_version
-        size = (max(self.content_size.width, 10), max(self.content_size.height, 4))
+        cols, rows = max(self.content_size.width, 8), max(self.content_size.height, 4)
         args = map_arguments(state)
         key = (
             self._map_version,
-            size,
+            cols,
+            rows,
             args["path"],
             args["driven"],
             args["viewpoints"],
@@ -63,12 +98,12 @@ class FieldMapPanel(Static):
         if key == self._last_key:
             return
         assert self._fmap is not None
-        self._set(render_map(self._fmap, max_size=size, legend=True, **args), key)
+        self._set(*fit_map(self._fmap, cols, rows, **args), key)
 
-    def _set(self, text: Text, key: Any) -> None:
+    def _set(self, grid: Text, legend: Text, key: Any) -> None:
         self._last_key = key
-        self.text = text
-        self.update(text)
+        self.grid, self.legend = grid, legend
+        self.update(Group(grid, legend))
 
     def on_resize(self, event: Resize) -> None:
         if self._state is not None:
