@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
+import io
 from typing import Any
 
-from rich.cells import cell_len
-from rich.console import Group
+from rich.console import Console, Group
 from rich.text import Text
 from textual.events import Resize
 from textual.widgets import Static
@@ -37,6 +36,7 @@ def fit_map(fmap: FieldMap, cols: int, rows: int, **args: Any) -> tuple[Text, Te
     The grid is cropped, never wrapped; the legend wraps to the width. The grid gets the
     rows the legend leaves (it is shrunk further when the legend needs more).
     """
+    console = Console(width=cols, file=io.StringIO())
     grid_rows = rows
     while True:
         grid = render_map(fmap, max_size=(cols, grid_rows), legend=False, **args)
@@ -45,9 +45,7 @@ def fit_map(fmap: FieldMap, cols: int, rows: int, **args: Any) -> tuple[Text, Te
         legend = Text("\n").join(full.split("\n", allow_blank=True)[n:])
         legend.rstrip()
         legend.no_wrap = False
-        height = n + sum(
-            max(1, math.ceil(cell_len(line) / cols)) for line in legend.plain.split("\n")
-        )
+        height = n + len(legend.wrap(console, cols))
         if height <= rows or grid_rows <= MIN_GRID_ROWS:
             return grid, legend
         grid_rows = max(MIN_GRID_ROWS, grid_rows - (height - rows))

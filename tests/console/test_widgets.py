@@ -292,3 +292,60 @@ def test_status_and_log_lines() -> None:
     assert "attached to /run/fw.sock" in ok and "10:00:05" in ok
     s = state_after(event("fault", 5, source="robot", message="no acknowledgement"))
     assert log_text(s.log[-1]).plain == "10:00:05 fault (robot): no acknowledgement"
+
+
+# -- the map panel's fitting -------------------------------------------------------------
+
+
+def _grid_lines(text: str) -> list[str]:
+    return text.split("\n")
+
+
+def test_fit_map_marks_path_driven_and_robot_where_the_map_says() -> None:
+    from console.widgets.field_map import fit_map, map_arguments
+    from core.grid import field_map_from_dict
+
+    s = state_after(
+        event(
+            "mission",
+            1,
+            id=1,
+            state="started",
+            subfields=["S2"],
+            path=[[10, 7], [10, 8], [10, 9], [10, 10]],
+        ),
+        event(
+            "robot",
+            2,
+            state="driving",
+            cell=[10, 8],
+            pose={"x_mm": 850.0, "y_mm": 1050.0, "heading_deg": 0.0},
+        ),
+    )
+    fmap = field_map_from_dict(snapshot()["map"])
+    grid, legend = fit_map(fmap, 40, 30, **map_arguments(s))
+    rows = _grid_lines(grid.plain)
+    assert len(rows) == 12 and all(len(r) == 16 for r in rows)  # fits: no shrinking
+    # Robot at cell (10, 8) heading +x: an arrow pointing right.
+    assert rows[10][8] == "→"
+    # The rest of the planned path is marked; soil and blocked cells are as in the map.
+    assert rows[10][7] == "*" and rows[10][9] == "*" and rows[10][10] == "*"
+    assert rows[5][4] == "1" and rows[5][11] == "2" and rows[0][0] == "#"
+    assert "S1 ok" in legend.plain and "S2 stale" in legend.plain
+
+
+def test_fit_map_shrinks_the_grid_so_grid_and_wrapped_legend_fit() -> None:
+    import textwrap
+
+    from console.widgets.field_map import fit_map, map_arguments
+    from core.grid import field_map_from_dict
+
+    fmap = field_map_from_dict(snapshot()["map"])
+    cols, rows = 30, 13
+    grid, legend = fit_map(fmap, cols, rows, **map_arguments(state_after()))
+    grid_rows = _grid_lines(grid.plain)
+    wrapped = sum(len(textwrap.wrap(line, cols)) for line in legend.plain.split("\n"))
+    assert len(grid_rows) + wrapped <= rows
+    assert all(len(r) <= cols for r in grid_rows)
+    # 12 x 16 cells shrunk by a whole factor (here 2: 6 x 8 characters).
+    assert len(grid_rows) < 12 and "1 char = " in legend.plain
