@@ -340,6 +340,7 @@ class Event:
 # The store.
 # ---------------------------------------------------------------------------------------------
 
+_WAL_RETRIES = 100  # x 50 ms: as long as the 5 s busy timeout
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9_-]+")
 
 _READING_COLUMNS = (
@@ -456,7 +457,16 @@ class Store:
 
     @staticmethod
     def _configure(conn: sqlite3.Connection, synchronous: str) -> None:
-        mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        # Switching a new file to WAL needs an exclusive lock and SQLite answers "locked"
+        # at once, without its busy handler, when another process is doing the same: retry.
+        for attempt in range(_WAL_RETRIES):
+            try:
+                mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+                break
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or attempt == _WAL_RETRIES - 1:
+                    raise
+                _time.sleep(0.05)
         if str(mode).lower() != "wal":
             raise StoreError(f"the database could not be put in WAL mode (got {mode!r})")
         # FULL in WAL mode syncs the log on every commit: an acknowledged write survives a power
