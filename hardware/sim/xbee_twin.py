@@ -110,6 +110,7 @@ class XBeeCoordinatorTwin:
         node_id: str = "FIELD-COORD",
         text_volts: bool = False,
         link_dir: str | None = None,
+        reply_latency_s: float = 0.005,
     ) -> None:
         if api_mode not in (0, 1, 2):
             raise ValueError(f"api_mode must be 0 (text), 1 or 2, got {api_mode}")
@@ -124,6 +125,8 @@ class XBeeCoordinatorTwin:
         self.time_fn = time_fn
         self.text_volts = text_volts
         """Transparent mode: send volts with a `V` suffix instead of ADC counts."""
+        self.reply_latency_s = reply_latency_s
+        """How long the radio takes to answer a command (a real one takes milliseconds)."""
         addr = parse_addr64(addr64)
         self.params: dict[str, bytes] = {
             "AP": bytes((api_mode,)),
@@ -363,7 +366,10 @@ class XBeeCoordinatorTwin:
                 chunk = b""
                 self._stop.wait(0.01)
             if chunk and not self._silent and self.api_mode != 0:
-                for data in self._decoder.feed(chunk):
+                frames = self._decoder.feed(chunk)
+                if frames and self.reply_latency_s > 0:
+                    self._stop.wait(self.reply_latency_s)
+                for data in frames:
                     self._handle(data)
             if self._next_sample is not None:
                 now = self.time_fn()
