@@ -629,6 +629,21 @@ class Store:
                 (state, reason, state, t, state, t, mission_id),
             )
 
+    def set_mission_subfields(self, mission_id: int, subfields: Sequence[str]) -> None:
+        """Replace the subfields of a mission not finished yet (requests merged into it)."""
+        with self._tx() as conn:
+            row = conn.execute("SELECT state FROM missions WHERE id = ?", (mission_id,)).fetchone()
+            if row is None:
+                raise KeyError(f"no mission {mission_id}")
+            if row[0] in FINAL_MISSION_STATES:
+                raise ValueError(
+                    f"mission {mission_id} is {row[0]} already; its subfields are final"
+                )
+            conn.execute(
+                "UPDATE missions SET subfields = ? WHERE id = ?",
+                (json.dumps(list(subfields)), mission_id),
+            )
+
     def add_leg(
         self,
         mission: int,

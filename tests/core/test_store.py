@@ -206,6 +206,18 @@ def test_mission_lifecycle_and_legs(tmp_path: Path) -> None:
         assert legs[1].pose == Pose(1120.5, 1550.0, 0.0)
 
 
+def test_merged_requests_update_a_queued_missions_subfields(store: Store) -> None:
+    m = store.create_mission(["S2"], time=1.0)
+    store.set_mission_subfields(m, ["S2", "S5"])
+    assert store.mission(m).subfields == ("S2", "S5")
+    store.set_mission_state(m, "done", time=2.0)
+    with pytest.raises(ValueError, match="final"):
+        store.set_mission_subfields(m, ["S1"])
+    with pytest.raises(KeyError):
+        store.set_mission_subfields(404, ["S1"])
+    assert store.mission(m).subfields == ("S2", "S5")
+
+
 def test_mark_interrupted_only_touches_unfinished_missions(tmp_path: Path) -> None:
     with Store.open(tmp_path, clock=lambda: 5.0) as s:
         queued = s.create_mission(["S1"], time=1.0)
