@@ -133,10 +133,16 @@ class SensorReading:
 
 
 def convert(sample: SensorSample, spec: SensorSpec) -> SensorReading:
-    """One sample -> its reading. Counts, when sent, are converted with the spec's ADC."""
-    pin_v = sample.volts if sample.raw is None else adc_to_volts(sample.raw, spec)
+    """One sample -> its reading. Counts, when sent, are converted with the spec's ADC.
+
+    Never raises on a sample: counts beyond the spec's ADC range (a wrong `adc_bits`, or
+    a corrupt line) and implausible volts give a `fault` reading without moisture.
+    """
+    full = (1 << spec.adc_bits) - 1
+    in_range = sample.raw is None or 0 <= sample.raw <= full
+    pin_v = sample.volts if sample.raw is None else sample.raw * spec.vref_v / full
     v = sensor_volts(pin_v, spec)
-    ok = plausible(v, spec)
+    ok = in_range and plausible(v, spec)
     return SensorReading(
         subfield=spec.subfield,
         node=sample.node,

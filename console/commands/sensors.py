@@ -135,18 +135,13 @@ def _record(
         spec = find_spec(sample, specs, names)
         record.update(subfield=None, sensor_v=None, vwc_pct=None, state=None)
         if spec is not None:
-            try:
-                reading = convert(sample, spec)
-            except InputError:
-                # Counts beyond this sensor's ADC range: the wiring or config is wrong.
-                record.update(subfield=spec.subfield, state="fault")
-            else:
-                record.update(
-                    subfield=reading.subfield,
-                    sensor_v=round(reading.sensor_v, 4),
-                    vwc_pct=None if reading.vwc_pct is None else round(reading.vwc_pct, 2),
-                    state=reading.state,
-                )
+            reading = convert(sample, spec)
+            record.update(
+                subfield=reading.subfield,
+                sensor_v=round(reading.sensor_v, 4),
+                vwc_pct=None if reading.vwc_pct is None else round(reading.vwc_pct, 2),
+                state=reading.state,
+            )
     record.update(
         frames=stats.frames, dropped_bytes=stats.dropped_bytes, bad_frames=stats.bad_frames
     )

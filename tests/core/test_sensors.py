@@ -94,6 +94,14 @@ def test_implausible_volts_are_a_fault_without_moisture(pin_v: float) -> None:
     assert r.state == "fault" and r.vwc_pct is None
 
 
+def test_counts_beyond_the_specs_adc_are_a_fault_not_an_exception() -> None:
+    # An 8-bit spec receiving 10-bit counts: a configuration mistake, shown as a fault.
+    spec = SensorSpec(subfield="S1", node="n", adc_bits=8, vref_v=1.2)
+    r = convert(SensorSample("n", "AD1", 300, 0.0, 1.0), spec)
+    assert r.state == "fault" and r.vwc_pct is None
+    assert r.pin_v == pytest.approx(300 * 1.2 / 255)
+
+
 def test_find_spec_by_address_or_name_and_channel() -> None:
     specs = (SPEC, SensorSpec(subfield="S2", node="north-bed", channel="AD2"))
     assert find_spec(SensorSample("0013a20040522baa", "AD1", 1, 0.0, 0.0), specs) is SPEC
