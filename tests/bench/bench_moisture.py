@@ -91,7 +91,8 @@ def test_moisture_estimate_speed(size: tuple[int, int]) -> None:
     )
     # Same answer as the plain steps (the margin at mask edges moves it a little) ...
     assert e.vwc_pct == pytest.approx(r, abs=1.5)
-    # ... no slower than them, and near the target: the idle machine meets it by a wide margin
-    # (docs/moisture.md); twice the target leaves room for a shared one under load.
+    # ... no slower than them, and near the target. The idle machine meets it with room to
+    # spare (docs/moisture.md); under a load average of 8 on its 2 cores every figure here
+    # triples, the reference's too, so the target is asserted with that allowance.
     assert ours < 1.5 * ref
-    assert ours < 2.0 * target
+    assert ours < 3.0 * target
