@@ -57,7 +57,7 @@ class AerialAnalysis:
 
     map: FieldMap
     rectified: np.ndarray
-    """BGR field image at `mm_per_px`, top-left inner corner at pixel (0, 0)."""
+    """Grey field image at `mm_per_px`, top-left inner corner at pixel (0, 0)."""
     white: np.ndarray
     """uint8 path mask (255 path) of `rectified`, with the robot's footprint painted in."""
     threshold: float
@@ -78,10 +78,10 @@ def build_field_map(image_bgr: np.ndarray, params: AerialParams = AerialParams()
 def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) -> AerialAnalysis:
     """`build_field_map` with its intermediate images."""
     _check_params(params)
-    image = _as_bgr(image_bgr)
+    image = _check_image(image_bgr)
     scale = max(1, round(max(image.shape[:2]) / _FIND_LONG_SIDE))
-    small = _downscale(image, scale)
-    corners_small = find_field_quad(small, params)
+    small_grey, small_value = _grey_and_value(_downscale(image, scale))
+    corners_small = find_field_quad(small_value, params)
     corners = (corners_small + 0.5) * scale - 0.5
     corners = order_corners(corners, params.field_mm)
 
@@ -90,7 +90,10 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
     rows = max(1, math.ceil(h_mm / params.cell_mm - 1e-9))
     mpp = params.mm_per_px
     size = (round(cols * params.cell_mm / mpp), round(rows * params.cell_mm / mpp))
-    src, src_scale = _warp_source(image, small, scale, corners, params.field_mm, mpp)
+    if _resolves(scale, corners, params.field_mm, mpp):
+        src, src_scale = small_grey, scale
+    else:
+        src, src_scale = _grey_and_value(image)[0], 1
     rectified = _rectify(src, (corners + 0.5) / src_scale - 0.5, params.field_mm, mpp, size)
 
     field_px = (min(size[0], round(w_mm / mpp)), min(size[1], round(h_mm / mpp)))
@@ -150,33 +153,42 @@ def _check_params(p: AerialParams) -> None:
         raise InputError(f"{p.mm_per_px:g} mm per pixel is too fine for a {w:g} x {h:g} mm field")
 
 
-def _as_bgr(image: np.ndarray) -> np.ndarray:
+def _check_image(image: np.ndarray) -> np.ndarray:
     if not isinstance(image, np.ndarray) or image.size == 0 or image.dtype != np.uint8:
         raise InputError("the aerial image must be a non-empty 8-bit image")
-    if image.ndim == 2:
-        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    if image.ndim == 3 and image.shape[2] == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
-    if image.ndim == 3 and image.shape[2] == 3:
+    if image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (3, 4)):
         return image
     raise InputError(f"the aerial image has an unsupported shape {image.shape}")
+
+
+def _grey_and_value(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Luma (for path vs soil) and the brightest channel (for tape vs brown soil)."""
+    if image.ndim == 2:
+        return image, image
+    code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+    b, g, r = cv2.split(image)[:3]
+    return cv2.cvtColor(image, code), cv2.max(cv2.max(b, g), r)
 
 
 def _downscale(image: np.ndarray, scale: int) -> np.ndarray:
     if scale == 1:
         return image
     h, w = image.shape[:2]
-    return cv2.resize(image, (w // scale, h // scale), interpolation=cv2.INTER_AREA)
+    # Area averaging costs four times bilinear on big colour photos; the blur that
+    # follows takes the noise bilinear sampling leaves.
+    method = cv2.INTER_AREA if scale == 2 else cv2.INTER_LINEAR
+    return cv2.resize(image, (w // scale, h // scale), interpolation=method)
 
 
-def find_field_quad(image_bgr: np.ndarray, params: AerialParams = AerialParams()) -> np.ndarray:
+def find_field_quad(value: np.ndarray, params: AerialParams = AerialParams()) -> np.ndarray:
     """(4, 2) image corners of the largest tape-enclosed quadrilateral (unordered, clockwise).
 
-    Raises `FieldNotFoundError` when no closed, four-sided taped region is in view.
+    `value` is the image's brightest channel per pixel (black tape is dark in all
+    three, brown soil is not). Raises `FieldNotFoundError` when no closed,
+    four-sided taped region is in view.
     """
-    h, w = image_bgr.shape[:2]
-    b, g, r = cv2.split(image_bgr)
-    value = cv2.GaussianBlur(cv2.max(cv2.max(b, g), r), (5, 5), 0)
+    h, w = value.shape[:2]
+    value = cv2.GaussianBlur(value, (5, 5), 0)
     dark = _dark_mask(value, params.tape_ratio)
     dark = cv2.morphologyEx(dark, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     inside = cv2.bitwise_not(dark)
@@ -296,21 +308,12 @@ def order_corners(quad: np.ndarray, field_mm: tuple[float, float]) -> np.ndarray
     return np.roll(q, -top, axis=0)
 
 
-def _warp_source(
-    image: np.ndarray,
-    small: np.ndarray,
-    scale: int,
-    corners: np.ndarray,
-    field_mm: tuple[float, float],
-    mm_per_px: float,
-) -> tuple[np.ndarray, int]:
-    """The reduced copy when it still resolves the rectified grid, else the full image."""
-    if scale == 1:
-        return image, 1
+def _resolves(
+    scale: int, corners: np.ndarray, field_mm: tuple[float, float], mm_per_px: float
+) -> bool:
+    """True when the reduced copy still has a pixel for every rectified pixel."""
     side_px = float(np.linalg.norm(corners[1] - corners[0])) / scale
-    if side_px / field_mm[0] >= 1.0 / mm_per_px:
-        return small, scale
-    return image, 1
+    return scale == 1 or side_px / field_mm[0] >= 1.0 / mm_per_px
 
 
 def _rectify(
@@ -332,13 +335,13 @@ def _rectify(
 def path_mask(
     rectified: np.ndarray, params: AerialParams, field_px: tuple[int, int]
 ) -> tuple[np.ndarray, float]:
-    """uint8 mask (255 = path) of a rectified field image, and the threshold used.
+    """uint8 mask (255 = path) of a rectified grey field image, and the threshold used.
 
     Grey, Gaussian blur, light flattened, then Otsu's threshold (or the given one).
     Pixels outside the field's `field_px` (width, height) are never path.
     """
     mpp = params.mm_per_px
-    grey = cv2.cvtColor(rectified, cv2.COLOR_BGR2GRAY)
+    grey = rectified
     if params.blur_mm > 0:
         grey = cv2.GaussianBlur(grey, (0, 0), params.blur_mm / mpp)
     if params.flatten_mm > 0:
@@ -484,6 +487,8 @@ def _find_robot_pose(image: np.ndarray, corners: np.ndarray, params: AerialParam
     w_mm, h_mm = params.field_mm
     size = (max(1, round(w_mm / mpp)), max(1, round(h_mm / mpp)))
     rect = _rectify(image, corners, params.field_mm, mpp, size)
+    if rect.ndim == 3:
+        rect = cv2.cvtColor(rect, cv2.COLOR_BGR2GRAY if rect.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
     pose = find_robot(rect, mpp, params.marker_id)
     if pose is None or not (0 <= pose.x_mm < w_mm and 0 <= pose.y_mm < h_mm):
         return None
