@@ -154,6 +154,9 @@ class FieldwatchApp(App[int]):
 
     def on_mount(self) -> None:
         self._dashboard = self.screen
+        if self.console.color_system in ("standard", "windows"):
+            # 16 colours: the terminal's own palette reads better than RGB squeezed into it.
+            self.theme = "ansi-dark"
         self._sensors_box.border_title = "Sensors"
         self._map.border_title = "Field map"
         self._robot.border_title = "Robot"

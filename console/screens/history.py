@@ -16,15 +16,16 @@ from console.widgets.sensors import VERDICT_STYLE
 from console.widgets.status import clock_text
 
 Loader = Callable[[], Awaitable[list[Inspection] | None]]
+# Widths add up to 78 with the cell padding: the table fits 80 columns without scrolling.
 COLUMNS = (
     ("time", "Time", 8),
-    ("mission", "Mission", 7),
-    ("subfield", "Subfield", 8),
+    ("mission", "#", 4),
+    ("subfield", "Field", 5),
     ("verdict", "Verdict", 11),
-    ("mean", "Mean %", 6),
-    ("range", "Min–max %", 11),
-    ("sensor", "Sensor %", 8),
-    ("viewpoints", "Viewpoints (VWC %)", 24),
+    ("mean", "Mean", 5),
+    ("range", "Min–max", 9),
+    ("sensor", "Sensor", 6),
+    ("viewpoints", "Viewpoints", 14),
 )
 
 
@@ -88,13 +89,13 @@ class HistoryScreen(Screen[None]):
         """What the table shows, newest first."""
 
     def compose(self) -> ComposeResult:
-        yield Static(" Inspection history", id="title")
+        yield Static(" Inspection history — moisture in VWC %, newest first", id="title")
         table: DataTable[Text] = DataTable(cursor_type="row", id="history")
         for key, label, width in COLUMNS:
             table.add_column(label, key=key, width=width)
         yield table
         yield Static("loading…", id="detail", markup=False)
-        yield Footer()
+        yield Footer(compact=True, show_command_palette=False)
 
     def on_mount(self) -> None:
         self.action_reload()

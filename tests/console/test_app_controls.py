@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import pytest
 from conftest import FakeEngine, event, screen_lines, screen_text, snapshot
 from textual.pilot import Pilot
 from textual.widgets import DataTable
@@ -246,7 +247,7 @@ async def test_history_screen_shows_each_result_with_its_viewpoints(
 
     fake_engine.handler = reply
     app = make_app(fake_engine)
-    async with app.run_test(size=(100, 30)) as pilot:
+    async with app.run_test(size=(80, 24)) as pilot:
         await until(pilot, lambda: app.connected)
         await pilot.press("h")
         await until(pilot, lambda: isinstance(app.screen, HistoryScreen) and app.screen.results)
@@ -256,6 +257,8 @@ async def test_history_screen_shows_each_result_with_its_viewpoints(
         # Newest first; every viewpoint value of every result is on screen.
         assert text.index("false-alarm") < text.index("confirmed")
         assert "12.0 16.1" in text and "30.0" in text
+        assert "Inspection history" in text and all(len(line) <= 80 for line in text.split("\n"))
+        assert "12.0–16.1" in text  # the whole row fits: last column visible at 80 columns
         assert "cell (5,14)  VWC 30.0 %  grey 130.0" in text
         await pilot.press("down")
         await until(pilot, lambda: "cell (3,7)  VWC 16.1 %" in screen_text(app))
@@ -336,3 +339,34 @@ async def test_a_burst_of_readings_is_coalesced_and_the_last_value_shown(
         assert f"{last:.1f}" in screen_text(app)
         # Thousands of events, a handful of redraws.
         assert app.ticks - ticks_before <= 10
+
+
+async def test_in_16_colours_the_terminal_palette_is_used_and_states_read_as_words(
+    fake_engine: FakeEngine, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import io
+
+    from rich.console import Console
+    from textual import constants
+
+    monkeypatch.setattr(constants, "COLOR_SYSTEM", "standard")
+    app = make_app(fake_engine)
+    assert app.console.color_system == "standard"
+    async with app.run_test(size=(80, 24)) as pilot:
+        await until(pilot, lambda: app.connected)
+        fake_engine.emit(event("alarm", 5, subfield="S1", state="dry", vwc_pct=15.0))
+        await until(pilot, lambda: "dry" in screen_text(app))
+        assert app.theme == "ansi-dark"
+        # What the terminal gets: only the 16 standard colours (no 256-colour or RGB codes).
+        out = Console(
+            width=80,
+            file=io.StringIO(),
+            force_terminal=True,
+            color_system="standard",
+            record=True,
+        )
+        out.print(app.screen._compositor.render_update(full=True))
+        ansi = out.export_text(styles=True)
+        assert "38;5;" not in ansi and "38;2;" not in ansi and "48;5;" not in ansi
+        text = screen_text(app)
+        assert "S1" in text and "dry" in text and "stale" in text
