@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
         help="fit a moisture calibration from samples",
-        description="Fit VWC %% as a polynomial in mean grey from a CSV of mean_gray,vwc_pct"
+        description="Fit VWC % as a polynomial in mean grey from a CSV of mean_gray,vwc_pct"
         " or image,vwc_pct rows (image paths relative to the CSV).",
     )
     p.add_argument("samples", metavar="SAMPLES.csv")

@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "moisture",
         help="soil image(s) -> volumetric water content",
-        description="Estimate the soil's volumetric water content (VWC %%) from photos of it:"
+        description="Estimate the soil's volumetric water content (VWC %) from photos of it:"
         " one line per image, then the combined reading.",
     )
     p.add_argument("images", nargs="*", metavar="IMAGE", help="soil photo(s) of one subfield")
@@ -32,7 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N|URL",
         help="also grab one frame from a camera index, device, stream URL, video or image",
     )
-    p.add_argument("--timeout", type=float, default=5.0, help="camera frame timeout, s")
+    p.add_argument(
+        "--timeout", type=float, default=5.0, metavar="S", help="camera frame timeout, s"
+    )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(run=run)
 
