@@ -218,3 +218,22 @@ async def test_async_camera_grabs_and_times_out(tmp_path):
     # The event loop stayed free while the grab waited.
     await asyncio.wait_for(asyncio.sleep(0), timeout=0.5)
     await hanging.close()
+
+
+def test_http_stream_that_never_answers_times_out():
+    """A real HTTP camera URL whose server accepts the connection and then says nothing."""
+    import socket
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(4)
+    host, port = server.getsockname()
+    source = open_camera(f"http://{host}:{port}/video.mjpg")
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(DeviceError, match="no frame within"):
+            source.grab(0.5)
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        server.close()  # the stalled FFmpeg open fails now and the helper thread ends
+        source.close()
