@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import math
 import re
 import tomllib
@@ -188,7 +189,8 @@ def _show(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        # JSON's escapes are TOML's: control characters never break the one-line message.
+        return json.dumps(value, ensure_ascii=False)
     if isinstance(value, dict):
         return "a table"
     if isinstance(value, list):
@@ -219,11 +221,20 @@ def _type_name(tp: Any) -> str:
         parts = [a for a in typing.get_args(tp) if a is not type(None)]
         return " or ".join(_type_name(a) for a in parts)
     if origin is tuple:
+        return "a list" + _plural(tp).removeprefix(
+            "lists"
+        )  # "lists of 2 numbers" -> "a list of 2 numbers"
+    return str(tp)
+
+
+def _plural(tp: Any) -> str:
+    """`numbers`, `lists of 2 numbers`, ...: what a list of `tp` holds, for messages."""
+    if typing.get_origin(tp) is tuple:
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
-            return f"a list of {_type_name(args[0]).removeprefix('a ').removeprefix('an ')}s"
-        return f"a list of {len(args)} {_type_name(args[0]).removeprefix('a ')}s"
-    return str(tp)
+            return f"lists of {_plural(args[0])}"
+        return f"lists of {len(args)} {_plural(args[0])}"
+    return {bool: "booleans", int: "integers", float: "numbers", str: "strings"}.get(tp, f"{tp}s")
 
 
 def _convert(value: Any, tp: Any, key: str) -> Any:
@@ -279,8 +290,13 @@ def _unknown(key: str, name: str, known: list[str]) -> _Bad:
     return _Bad(key, f"unknown key; expected one of {', '.join(known)}")
 
 
+def _key(name: str) -> str:
+    """A key as TOML writes it: bare when it can be, else quoted with escapes."""
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else json.dumps(name, ensure_ascii=False)
+
+
 def _join(prefix: str, name: str) -> str:
-    return f"{prefix}.{name}" if prefix else name
+    return f"{prefix}.{_key(name)}" if prefix else _key(name)
 
 
 Check = Callable[[Any], str | None]
@@ -468,7 +484,7 @@ SECTIONS = (
 def _parse(doc: dict[str, Any], base: Path) -> Config:
     for name in doc:
         if name not in SECTIONS:
-            raise _unknown(name, name, list(SECTIONS))
+            raise _unknown(_key(name), name, list(SECTIONS))
 
     # [field]
     params, extra = _build(

@@ -403,3 +403,11 @@ def test_the_configuration_doc_has_a_row_for_every_key() -> None:
         if m and section:
             rows[section].add(m.group(1))
     assert rows == _documented_keys(EXAMPLE.read_text(encoding="utf-8"))
+
+
+def test_odd_keys_and_values_are_quoted_so_the_message_stays_one_line(tmp_path: Path) -> None:
+    assert 'robot."speed\\nmm": unknown key' in error(tmp_path, with_(robot={"speed\nmm": 1}))
+    assert '"a\\tb": unknown key' in error(tmp_path, {**MINIMAL, "a\tb": {}})
+    assert 'robot.protocol: "line\\nbreak" is not valid' in error(
+        tmp_path, with_(robot={"protocol": "line\nbreak"})
+    )
