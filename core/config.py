@@ -221,9 +221,8 @@ def _type_name(tp: Any) -> str:
         parts = [a for a in typing.get_args(tp) if a is not type(None)]
         return " or ".join(_type_name(a) for a in parts)
     if origin is tuple:
-        return "a list" + _plural(tp).removeprefix(
-            "lists"
-        )  # "lists of 2 numbers" -> "a list of 2 numbers"
+        # "lists of 2 numbers" -> "a list of 2 numbers"
+        return "a list" + _plural(tp).removeprefix("lists")
     return str(tp)
 
 
