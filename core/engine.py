@@ -754,11 +754,13 @@ class Engine:
             change = sub.tracker.update_reading(r)
             state = sub.tracker.state
             changes.append((dataclasses.replace(r, state=state), change))
+        alarms = [
+            (ch, AlarmEvent(ch.time_s, ch.subfield, ch.state, ch.vwc_pct, ch.previous))
+            for _, ch in changes
+            if ch is not None
+        ]
         if self._store is not None:
-            self._store_call("add_readings", [r for r, _ in changes])
-            for _, ch in changes:
-                if ch is not None:
-                    self._store_call("add_alarm", ch)
+            self._store_batch([r for r, _ in changes], alarms)
         for r, ch in changes:
             sub = self._subs[r.subfield]
             sub.sensor_v = r.sensor_v
@@ -782,12 +784,29 @@ class Engine:
                 )
             )
             if ch is not None:
-                self._on_alarm(sub, ch)
+                self._on_alarm(sub, ch, stored=False)  # stored with the batch above
             elif r.state == "dry":
                 self._maybe_dispatch(sub, r.vwc_pct)
 
-    def _on_alarm(self, sub: _Sub, ch: AlarmChange) -> None:
-        self._publish(AlarmEvent(ch.time_s, sub.id, ch.state, ch.vwc_pct, ch.previous), stored=True)
+    def _store_batch(
+        self, readings: list[SensorReading], alarms: list[tuple[AlarmChange, AlarmEvent]]
+    ) -> None:
+        """Readings, their alarm transitions and those events in as few commits as the store
+        allows: one with `add_batch`, else one for the readings and one per transition."""
+        events = [(e.time_s, e.to_message()) for _, e in alarms]
+        payloads = [("alarm", t, _payload(m)) for t, m in events]
+        if hasattr(self._store, "add_batch"):
+            self._store_call("add_batch", readings, [ch for ch, _ in alarms], payloads)
+            return
+        self._store_call("add_readings", readings)
+        for (ch, _), (kind, t, payload) in zip(alarms, payloads, strict=True):
+            self._store_call("add_alarm", ch)
+            self._store_call("add_event", kind, t, payload)
+
+    def _on_alarm(self, sub: _Sub, ch: AlarmChange, *, stored: bool = True) -> None:
+        self._publish(
+            AlarmEvent(ch.time_s, sub.id, ch.state, ch.vwc_pct, ch.previous), stored=stored
+        )
         if ch.state != "dry":
             sub.dispatched = False
             return
@@ -1392,8 +1411,7 @@ class Engine:
         message = event.to_message()
         kind = message["kind"]
         if (stored if stored is not None else kind in _STORED_KINDS) and self._store is not None:
-            payload = {k: v for k, v in message.items() if k not in ("type", "kind", "time")}
-            self._store_call("add_event", kind, event.time_s, payload)
+            self._store_call("add_event", kind, event.time_s, _payload(message))
         for sub in list(self._subscribers):
             sub.offer(message)
 
@@ -1444,6 +1462,11 @@ class Engine:
 
 
 # -- helpers ---------------------------------------------------------------------------------
+
+
+def _payload(message: Message) -> Message:
+    """An event message without what the event log stores in columns of its own."""
+    return {k: v for k, v in message.items() if k not in ("type", "kind", "time")}
 
 
 def map_block(fmap: FieldMap) -> Message:
