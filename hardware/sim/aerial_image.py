@@ -263,10 +263,9 @@ class _Canvas:
         self.origin = scene.margin_mm + scene.tape_mm
         cols = math.ceil((w + 2 * self.origin) / self.mpp)
         rows = math.ceil((h + 2 * self.origin) / self.mpp)
-        self.img = np.empty((rows, cols, len(fill)), dtype)
-        self.img[:] = fill
-        if len(fill) == 1:
-            self.img = self.img[:, :, 0]
+        self.img = np.empty((rows, cols, len(fill)) if len(fill) > 1 else (rows, cols), dtype)
+        # cv2 fills ~20x faster than numpy broadcasting a colour tuple.
+        cv2.rectangle(self.img, (0, 0), (cols - 1, rows - 1), fill, -1)
         # OpenCV fills every pixel a shape touches (and its anti-aliasing ignores the
         # sub-pixel shift), so shapes are drawn without it, shrunk by half a pixel.
         self.half = 0.5 * mm_per_px
@@ -477,6 +476,10 @@ def render_aerial(scene: AerialScene) -> tuple[np.ndarray, AerialTruth]:
     return photo, truth
 
 
+# Standard deviation of the sum of two independent uniform bytes, minus 255.
+_TRIANGULAR_SIGMA = math.sqrt(2 * (256**2 - 1) / 12)
+
+
 def _camera_effects(
     photo: np.ndarray, gain: np.ndarray, scene: AerialScene, rng: np.random.Generator
 ) -> np.ndarray:
@@ -490,16 +493,19 @@ def _camera_effects(
         ramp = np.clip(gx * math.cos(a) + gy * math.sin(a), -1.0, 1.0)
         light = (1.0 + scene.light_gradient * ramp).astype(np.float32)
         gain = gain * cv2.resize(light, (iw, ih), interpolation=cv2.INTER_LINEAR)
-    out = photo.astype(np.float32)
-    out *= gain[:, :, None]
+    # Blur first (8-bit is fastest; the gain varies too slowly for the order to matter),
+    # then gain and noise as 8/16-bit saturating OpenCV calls: no float photo at all.
     if scene.blur_px > 0:
-        out = cv2.GaussianBlur(out, (0, 0), scene.blur_px)
+        photo = cv2.GaussianBlur(photo, (0, 0), scene.blur_px)
+    gain8 = cv2.convertScaleAbs(gain, alpha=128.0)  # gain in 1/128 steps, up to x2
+    photo = cv2.multiply(photo, cv2.merge([gain8, gain8, gain8]), scale=1.0 / 128.0)
     if scene.noise_sigma > 0:
-        # One noise sample per pixel for all three channels: luminance noise dominates.
-        noise = rng.standard_normal((ih, iw), dtype=np.float32)
-        out += (noise * np.float32(scene.noise_sigma))[:, :, None]
-    np.clip(out, 0, 255, out=out)
-    photo = out.astype(np.uint8)
+        # One sample per pixel for all channels (luminance noise dominates), drawn as the
+        # sum of two uniform bytes: triangular, near enough Gaussian, ten times faster.
+        u = rng.integers(0, 256, (2, ih, iw), dtype=np.uint8)
+        k = scene.noise_sigma / _TRIANGULAR_SIGMA
+        noise16 = cv2.addWeighted(u[0], k, u[1], k, -255.0 * k, dtype=cv2.CV_16S)
+        photo = cv2.add(photo, cv2.merge([noise16, noise16, noise16]), dtype=cv2.CV_8U)
     if scene.jpeg_quality is not None:
         ok, data = cv2.imencode(".jpg", photo, [cv2.IMWRITE_JPEG_QUALITY, int(scene.jpeg_quality)])
         if not ok:
