@@ -418,7 +418,7 @@ class FirebirdTwin:
             self._send("ERR syntax line too long")
             return
         parts = line.split()
-        op = parts[0].upper()
+        op = parts[0]  # case-sensitive, as specified
         self._log(f"rx {line}")
         if op == "PING" and len(parts) == 1:
             self._send("PONG")
@@ -429,7 +429,10 @@ class FirebirdTwin:
             self._finish("stopped")
         elif op == "BUZZ" and len(parts) == 2:
             value = _number(parts[1])
-            if value is None or not 0 <= value <= 10_000:
+            if value is None:
+                self._send("ERR syntax")
+                return
+            if not 0 <= value <= 10_000:
                 self._send("ERR range")
                 return
             self._send("OK")
