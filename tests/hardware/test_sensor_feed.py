@@ -58,6 +58,16 @@ def by_key(samples: list[SensorSample]) -> dict[tuple[str, str], SensorSample]:
     return {(s.node, s.channel): s for s in samples}
 
 
+def wait_for(predicate, timeout_s: float = 3.0) -> bool:  # type: ignore[no-untyped-def]
+    """Poll a condition set by the reader thread (real I/O on a pty: no clock to inject)."""
+    done = threading.Event()
+    for _ in range(int(timeout_s / 0.01)):
+        if predicate():
+            return True
+        done.wait(0.01)
+    return bool(predicate())
+
+
 @pytest.mark.parametrize("twin_feed", MODES, indirect=True, ids=[m[0] + str(m[2]) for m in MODES])
 def test_samples_arrive_with_the_twins_ground_truth(
     twin_feed: tuple[XBeeCoordinatorTwin, XBeeSensorFeed],
@@ -261,7 +271,8 @@ def test_close_ends_the_sync_iterator() -> None:
         twin.send_samples()
         first = next(feed.iter_samples(idle_timeout_s=3))
         assert first.channel in ("AD0", "AD1", "AD2")
-        threading.Timer(0.2, feed.close).start()
+        assert wait_for(lambda: feed.stats.samples == 3)
+        feed.close()
         rest = list(feed.iter_samples())
         assert len(rest) == 2  # what was already queued, then the end
 
@@ -306,16 +317,6 @@ def test_service_may_start_before_the_radio_is_plugged(tmp_path) -> None:
             assert ups.wait(5)
             twin.send_samples()
             assert len(take(f, 3)) == 3
-
-
-def wait_for(predicate, timeout_s: float = 3.0) -> bool:  # type: ignore[no-untyped-def]
-    """Poll a condition set by the reader thread (real I/O on a pty: no clock to inject)."""
-    done = threading.Event()
-    for _ in range(int(timeout_s / 0.01)):
-        if predicate():
-            return True
-        done.wait(0.01)
-    return bool(predicate())
 
 
 @pytest.mark.parametrize("twin_feed", MODES[:2], indirect=True, ids=["api1", "api2"])

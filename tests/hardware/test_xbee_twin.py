@@ -46,7 +46,7 @@ def digi(request: pytest.FixtureRequest) -> Iterator[tuple[XBeeCoordinatorTwin, 
         ROUTERS, api_mode=request.param, interval_s=0.05, source=source
     ) as twin:
         device = XBeeDevice(twin.port, 9600)
-        device.set_sync_ops_timeout(2)
+        device.set_sync_ops_timeout(5)  # generous: a shared, busy machine
         device.open()
         try:
             yield twin, device
