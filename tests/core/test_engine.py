@@ -69,6 +69,7 @@ async def make_rig(
     localise: bool = False,
     camera_fail: int = 0,
     map_source: Any = None,
+    report: Any = None,
     **robot_kw: Any,
 ) -> Rig:
     clock = ManualClock()
@@ -89,7 +90,7 @@ async def make_rig(
         clock=clock,
         settings=settings or EngineSettings(alarm=POLICY, camera_retry_delay_s=1.0),
         localise=(lambda: robot.true_pose) if localise else None,
-        report=reported.append,
+        report=report or reported.append,
         map_source=map_source,
     )
     rig = Rig(clock, fmap, robot, feed, camera, store, engine, {s.subfield: s for s in specs()})
@@ -489,3 +490,64 @@ async def test_slow_subscriber_is_dropped_engine_carries_on(tmp_path: Path) -> N
     with pytest.raises(EOFError):
         await slow.get()
     assert len(rig.kinds("reading")) == 20  # the other subscriber got everything
+
+
+async def test_feed_that_ends_is_reopened_and_unknown_nodes_are_reported(tmp_path: Path) -> None:
+    rig = await make_rig(tmp_path)
+    rig.push("S1", 30.0)
+    await rig.settle()
+    assert rig.kinds("link", link="sensors", state="up")
+    rig.feed.end()  # the port went away: the feed's iterator ends
+    await rig.settle()
+    assert rig.kinds("link", link="sensors", state="down")
+    rig.push("S1", 31.0)  # it comes back: the engine asks the feed again after a backoff
+    await rig.settle(5.0)
+    assert len(rig.kinds("link", link="sensors", state="up")) == 2
+    assert len(rig.kinds("reading", subfield="S1")) == 2
+    from core.sensors import SensorSample
+
+    for _ in range(3):
+        rig.feed.push(SensorSample("0013A200DEADBEEF", "AD1", 500, 0.6, 0.0))
+    await rig.settle()
+    unknown = [f for f in rig.kinds("fault", source="sensors") if "DEADBEEF" in f["message"]]
+    assert len(unknown) == 1  # said once, not for every sample
+    assert not rig.kinds("reading", node="0013A200DEADBEEF")
+
+
+async def test_async_report_gets_the_verdict_and_its_failure_is_a_fault() -> None:
+    clock_box: list[Any] = []
+    sent: list[Any] = []
+
+    async def report(result: Any) -> None:
+        await clock_box[0].sleep(0.5)  # a radio round trip
+        sent.append((result.subfield, result.verdict))
+        raise RuntimeError("no transmit status")
+
+    rig = await make_rig(
+        None, settings=EngineSettings(alarm=POLICY, auto_dispatch=False), report=report
+    )
+    clock_box.append(rig.clock)
+    await rig.engine.handle({"cmd": "inspect", "subfield": "S1", "quick": True})
+    await wait_for(lambda: at_dock(rig) and bool(sent), rig.clock)
+    await rig.settle()
+    assert sent == [("S1", "confirmed")]
+    assert any("no transmit status" in f["message"] for f in rig.kinds("fault", source="report"))
+    assert rig.kinds("mission", state="finished")
+
+
+async def test_a_viewpoint_that_cannot_be_reached_is_skipped_and_reported(tmp_path: Path) -> None:
+    rig = await make_rig(tmp_path, settings=EngineSettings(alarm=POLICY, auto_dispatch=False))
+    from core.mission import choose_viewpoints
+
+    chosen = choose_viewpoints(rig.fmap.subfield("S3"), 3)
+    # Something stands on one of the chosen viewpoints (but not on the way to the others).
+    target = chosen[1]
+    rig.robot.obstacles.add(target)
+    await rig.engine.handle({"cmd": "inspect", "subfield": "S3"})
+    await wait_for(lambda: at_dock(rig) and bool(rig.kinds("inspection")), rig.clock)
+    insp = rig.kinds("inspection")[0]
+    assert insp["verdict"] == "incomplete"
+    reasons = {tuple(v["cell"]): v["reason"] for v in insp["viewpoints"]}
+    assert reasons[target] == "not reached"
+    assert sum(v["vwc_pct"] is not None for v in insp["viewpoints"]) == 2
+    assert target not in cells_visited(rig.robot.trace, rig.fmap)
