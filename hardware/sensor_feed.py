@@ -179,6 +179,11 @@ class XBeeSensorFeed:
         return dict(self._names)
 
     @property
+    def node_rssi(self) -> dict[str, float]:
+        """64-bit address -> latest RSSI in dBm, for the nodes that answered."""
+        return dict(self._rssi)
+
+    @property
     def stats(self) -> FeedStats:
         d = self._decoder
         return FeedStats(

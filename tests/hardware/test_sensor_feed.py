@@ -327,8 +327,9 @@ def test_node_names_and_rssi_are_learnt_from_the_nodes(
     twin.send_samples()
     first = take(feed, 3)
     assert all(s.rssi_dbm is None for s in first)  # not asked yet
-    assert wait_for(lambda: len(feed.node_names) == 2)
+    assert wait_for(lambda: len(feed.node_names) == 2 and len(feed.node_rssi) == 2)
     assert feed.node_names == {ADDR["S1"]: "S1", ADDR["S2"]: "S2"}
+    assert feed.node_rssi == {ADDR["S1"]: -48.0, ADDR["S2"]: -61.0}
     twin.send_samples()
     later = take(feed, 3)
     assert {(s.node, s.rssi_dbm) for s in later} == {(ADDR["S1"], -48.0), (ADDR["S2"], -61.0)}
