@@ -181,7 +181,7 @@ def _downscale(image: np.ndarray, scale: int) -> np.ndarray:
 
 
 def find_field_quad(value: np.ndarray, params: AerialParams = AerialParams()) -> np.ndarray:
-    """(4, 2) image corners of the largest tape-enclosed quadrilateral (unordered, clockwise).
+    """(4, 2) image corners of the largest tape-enclosed quadrilateral, in outline order.
 
     `value` is the image's brightest channel per pixel (black tape is dark in all
     three, brown soil is not). Raises `FieldNotFoundError` when no closed,
@@ -192,13 +192,12 @@ def find_field_quad(value: np.ndarray, params: AerialParams = AerialParams()) ->
     dark = _dark_mask(value, params.tape_ratio)
     dark = cv2.morphologyEx(dark, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     inside = cv2.bitwise_not(dark)
-    n, labels, stats, _centroids = cv2.connectedComponentsWithStats(inside, connectivity=4)
+    _n, labels, stats, _centroids = cv2.connectedComponentsWithStats(inside, connectivity=4)
     min_area = params.min_field_frac * h * w
     x0, y0, bw, bh, area = (stats[:, i] for i in range(5))
     enclosed = (x0 > 0) & (y0 > 0) & (x0 + bw < w) & (y0 + bh < h) & (area >= min_area)
-    enclosed[0] = enclosed[0] and bool(n > 1)  # label 0 is the tape itself
     for k in np.argsort(-area):
-        if not enclosed[k] or k == 0:
+        if not enclosed[k] or k == 0:  # label 0 is the tape (and all that is dark)
             continue
         crop = (labels[y0[k] : y0[k] + bh[k], x0[k] : x0[k] + bw[k]] == k).astype(np.uint8)
         quad = _quad_of_region(crop, float(area[k]))

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
 
 from console.maprender import STATE_STYLES, heading_arrow, render_map
 from core.grid import FieldMap, Pose, Subfield
@@ -128,3 +132,45 @@ def test_legend_lines() -> None:
 def test_empty_map_renders() -> None:
     fmap = FieldMap(navigable=np.zeros((2, 2), bool), cell_mm=50.0, field_mm=(100.0, 100.0))
     assert render_map(fmap, legend=False).plain == "##\n##"
+
+
+def naive_block_char(fmap: FieldMap, r0: int, c0: int, f: int) -> str:
+    """The documented shrinking rule, block by block, the slow obvious way."""
+    rows, cols = fmap.shape
+    cells = [(r, c) for r in range(r0, min(r0 + f, rows)) for c in range(c0, min(c0 + f, cols))]
+    if all(fmap.navigable[r, c] for r, c in cells):
+        return "."
+    counts: dict[int, int] = {}
+    for r, c in cells:
+        k = int(fmap.soil[r, c])
+        if k:
+            counts[k] = counts.get(k, 0) + 1
+    if counts:
+        k, n = max(counts.items(), key=lambda kv: (kv[1], -kv[0]))
+        if 2 * n > len(cells):
+            return str(k)
+    return "#"
+
+
+@given(
+    st.integers(1, 30),
+    st.integers(1, 30),
+    st.integers(1, 6),
+    st.integers(0, 2**32 - 1),
+)
+def test_shrinking_matches_the_rule_cell_by_cell(rows: int, cols: int, f: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    nav = rng.random((rows, cols)) < 0.6
+    soil = np.where(nav, 0, rng.integers(0, 4, (rows, cols))).astype(np.int16)
+    subs = tuple(Subfield(f"S{k}", np.argwhere(soil == k), (0.0, 0.0), ()) for k in (1, 2, 3))
+    fmap = FieldMap(
+        navigable=nav, cell_mm=10.0, field_mm=(cols * 10.0, rows * 10.0), subfields=subs, soil=soil
+    )
+    max_size = (math.ceil(cols / f), math.ceil(rows / f))
+    out = render_map(fmap, max_size=max_size, legend=False).plain.split("\n")
+    got_f = max(math.ceil(cols / max_size[0]), math.ceil(rows / max_size[1]))
+    assert len(out) == math.ceil(rows / got_f)
+    for br, line in enumerate(out):
+        assert len(line) == math.ceil(cols / got_f)
+        for bc, ch in enumerate(line):
+            assert ch == naive_block_char(fmap, br * got_f, bc * got_f, got_f), (br, bc)

@@ -6,6 +6,9 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from core.errors import InputError
 from core.grid import (
@@ -142,3 +145,63 @@ def test_map_without_soil_writes_zero_rows() -> None:
     assert d["soil"] == ["000", "000"]
     assert d["navigable"] == ["111", "111"]
     assert d["robot"] is None and d["dock"] is None and d["corners_px"] is None
+
+
+@st.composite
+def field_maps(draw: st.DrawFn) -> FieldMap:
+    rows = draw(st.integers(1, 12))
+    cols = draw(st.integers(1, 12))
+    n_sub = draw(st.integers(0, 40))
+    nav = draw(arrays(np.bool_, (rows, cols)))
+    soil = draw(arrays(np.int16, (rows, cols), elements=st.integers(0, n_sub)))
+    subs = tuple(
+        Subfield(
+            f"S{k}",
+            np.argwhere(soil == k),
+            (draw(st.floats(0, rows, width=32)), draw(st.floats(0, cols, width=32))),
+            tuple(map(tuple, np.argwhere(nav)[: draw(st.integers(0, 3))].tolist())),
+        )
+        for k in range(1, n_sub + 1)
+    )
+    cell_mm = draw(st.sampled_from([10.0, 25.0, 50.0]))
+    robot = None
+    if draw(st.booleans()):
+        robot = Pose(
+            draw(st.floats(0, cols * cell_mm - 1, width=32)),
+            draw(st.floats(0, rows * cell_mm - 1, width=32)),
+            draw(st.floats(-179, 180, width=32)),
+        )
+    return FieldMap(
+        navigable=nav,
+        cell_mm=cell_mm,
+        field_mm=(cols * cell_mm, rows * cell_mm),
+        subfields=subs,
+        soil=soil,
+        robot=robot,
+        dock=(draw(st.integers(0, rows - 1)), draw(st.integers(0, cols - 1))),
+    )
+
+
+@given(field_maps())
+def test_round_trip_property(fmap: FieldMap) -> None:
+    d = json.loads(json.dumps(field_map_to_dict(fmap)))
+    back = field_map_from_dict(d)
+    assert np.array_equal(back.navigable, fmap.navigable)
+    # Labels beyond 35 come back as -1 ("soil, number not representable").
+    expected_soil = np.where(fmap.soil > 35, -1, fmap.soil)
+    assert np.array_equal(back.soil, expected_soil)
+    assert [s.id for s in back.subfields] == [s.id for s in fmap.subfields]
+    for a, b in zip(back.subfields, fmap.subfields, strict=True):
+        assert np.array_equal(a.cells, b.cells) and a.viewpoints == b.viewpoints
+        assert a.centroid == pytest.approx(b.centroid, abs=1e-3)
+    assert back.dock == fmap.dock
+    if fmap.robot is None:
+        assert back.robot is None
+    else:
+        assert back.robot.x_mm == pytest.approx(fmap.robot.x_mm, abs=0.05)
+        assert back.robot.heading_deg == pytest.approx(fmap.robot.heading_deg, abs=0.005)
+        assert d["robot"]["cell"] == list(fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm))
+    # Every character is what the documented table says.
+    for r, row in enumerate(d["soil"]):
+        for c, ch in enumerate(row):
+            assert ch == soil_char(int(fmap.soil[r, c]))
