@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import stat
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -119,7 +121,14 @@ class VideoSource(FrameSource):
 
     Opening and reading can block inside OpenCV for as long as the device or network
     likes, so both run in one helper thread of this source; `grab` waits for it with
-    a timeout. A read still stuck from an earlier grab is waited on, never doubled.
+    a timeout.
+
+    Live sources (`live=True`: cameras and streams) are read continuously and `grab`
+    returns the first frame read after it was called: a device's or stream's buffer
+    otherwise hands out frames seconds old, taken before the robot reached its
+    viewpoint. A live source that fails is reopened every `retry_s`. Files are read
+    one frame per grab; a read still stuck from an earlier grab is waited on, never
+    doubled.
     """
 
     def __init__(
@@ -128,19 +137,25 @@ class VideoSource(FrameSource):
         *,
         factory: Callable[[int | str], Any] = cv2.VideoCapture,
         loop: bool = False,
+        live: bool = False,
+        retry_s: float = 1.0,
     ) -> None:
         """`loop`: rewind a video file at its end instead of reporting no frame."""
         self.target = target
         self.name = f"camera {target}"
+        self.live = live
         self._factory = factory
         self._loop = loop
+        self._retry_s = retry_s
         self._cond = threading.Condition()
         self._cap: Any = None
         self._want = 0  # number of grabs requested
         self._served = 0  # number of grabs the helper has finished
         self._result: np.ndarray | BaseException | None = None
+        self._result_at = float("-inf")  # live: monotonic time the latest read finished
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name=f"camera-{target}", daemon=True)
+        run = self._run_live if live else self._run
+        self._thread = threading.Thread(target=run, name=f"camera-{target}", daemon=True)
         self._thread.start()
 
     def _open(self) -> Any:
@@ -166,12 +181,7 @@ class VideoSource(FrameSource):
                 self._cond.wait_for(lambda: self._closed or self._want > self._served)
                 if self._closed:
                     break
-            try:
-                result: np.ndarray | BaseException = self._read()
-            except DeviceError as exc:
-                result = exc
-            except Exception as exc:  # OpenCV raises cv2.error for broken streams
-                result = DeviceError(f"{self.name}: {exc}")
+            result = self._read_guarded()
             with self._cond:
                 self._result = result
                 self._served = self._want
@@ -179,7 +189,50 @@ class VideoSource(FrameSource):
         if self._cap is not None:
             self._cap.release()
 
+    def _read_guarded(self) -> np.ndarray | BaseException:
+        try:
+            return self._read()
+        except DeviceError as exc:
+            return exc
+        except Exception as exc:  # OpenCV raises cv2.error for broken streams
+            return DeviceError(f"{self.name}: {exc}")
+
+    def _run_live(self) -> None:
+        while not self._closed:
+            result = self._read_guarded()
+            with self._cond:
+                self._result = result
+                self._result_at = time.monotonic()
+                self._cond.notify_all()
+            if isinstance(result, BaseException):
+                # Unplugged camera or dropped stream: reopen after a pause.
+                if self._cap is not None:
+                    self._cap.release()
+                    self._cap = None
+                with self._cond:
+                    self._cond.wait_for(lambda: self._closed, timeout=self._retry_s)
+        if self._cap is not None:
+            self._cap.release()
+
+    def _grab_live(self, timeout_s: float) -> np.ndarray:
+        asked = time.monotonic()
+        with self._cond:
+            fresh = self._cond.wait_for(
+                lambda: self._closed or self._result_at > asked, timeout=timeout_s
+            )
+            if self._closed:
+                raise DeviceError(f"{self.name}: closed")
+            if not fresh:
+                raise DeviceError(f"{self.name}: no frame within {timeout_s:g} s")
+            result = self._result
+        if isinstance(result, BaseException):
+            raise result
+        assert result is not None
+        return result
+
     def grab(self, timeout_s: float) -> np.ndarray:
+        if self.live:
+            return self._grab_live(timeout_s)
         with self._cond:
             if self._closed:
                 raise DeviceError(f"{self.name}: closed")
@@ -215,21 +268,23 @@ def open_camera(source: str | int) -> FrameSource:
     a `DeviceError` from `grab`, after its timeout, never a hang.
     """
     if isinstance(source, int):
-        return VideoSource(source)
+        return VideoSource(source, live=True)
     text = str(source).strip()
     if not text:
         raise InputError("no camera given")
     if text.isdigit():
-        return VideoSource(int(text))
+        return VideoSource(int(text), live=True)
     if text.lower().startswith(_URL_SCHEMES):
-        return VideoSource(text)
+        return VideoSource(text, live=True)
     path = Path(text).expanduser()
     if path.is_dir():
         return FolderSource(path)
     if path.exists():
         if path.suffix.lower() in IMAGE_SUFFIXES:
             return ImageFileSource(path)
-        # A video file, a device node, or a pipe a program writes video into.
+        # A camera device node (live), a video file, or a pipe a program writes video into.
+        if stat.S_ISCHR(path.stat().st_mode):
+            return VideoSource(str(path), live=True)
         return VideoSource(str(path), loop=path.is_file())
     if _looks_like_device(text):
         raise InputError(f"{text}: no such camera device")

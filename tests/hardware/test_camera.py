@@ -237,3 +237,113 @@ def test_http_stream_that_never_answers_times_out():
     finally:
         server.close()  # the stalled FFmpeg open fails now and the helper thread ends
         source.close()
+
+
+class _MjpegServer:
+    """A real HTTP MJPEG camera (multipart/x-mixed-replace): frame n is flat grey n."""
+
+    def __init__(self, period_s: float = 0.02) -> None:
+        import socket
+
+        self.sent = 0
+        self._period = period_s
+        self._stop = threading.Event()
+        self._server = socket.socket()
+        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._server.bind(("127.0.0.1", 0))
+        self._server.listen(4)
+        host, port = self._server.getsockname()
+        self.url = f"http://{host}:{port}/video.mjpg"
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        try:
+            conn, _ = self._server.accept()
+        except OSError:
+            return
+        with conn:
+            conn.recv(4096)
+            conn.sendall(
+                b"HTTP/1.0 200 OK\r\n"
+                b"Content-Type: multipart/x-mixed-replace; boundary=frame\r\n\r\n"
+            )
+            while not self._stop.is_set():
+                level = min(self.sent, 255)
+                _, jpg = cv2.imencode(".jpg", np.full((48, 64, 3), level, np.uint8))
+                part = b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n"
+                try:
+                    conn.sendall(part % len(jpg) + jpg.tobytes() + b"\r\n")
+                except OSError:
+                    return
+                self.sent += 1
+                self._stop.wait(self._period)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._server.close()
+        self._thread.join(5)
+
+
+def _wait_until(predicate, timeout_s: float = 5.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_live_stream_gives_fresh_frames_not_buffered_ones():
+    """A real MJPEG-over-HTTP camera read by OpenCV/FFmpeg: each grab is a current frame."""
+    server = _MjpegServer()
+    source = open_camera(server.url)
+    try:
+        assert isinstance(source, VideoSource) and source.live
+        source.grab(10.0)
+        for _ in range(3):
+            # Let the camera run on without anybody grabbing, as between two viewpoints.
+            mark = server.sent
+            assert _wait_until(lambda m=mark: server.sent >= m + 15)
+            asked_at = server.sent
+            level = float(np.median(source.grab(5.0)))
+            # A buffered read would hand out the frame after the previous grab (~15 old).
+            assert level >= min(asked_at, 255) - 3, (level, asked_at)
+    finally:
+        source.close()
+        server.close()
+
+
+class _FlakyCapture:
+    """A capture that stops delivering after `good` frames, like an unplugged webcam."""
+
+    opened = 0
+
+    def __init__(self, good: int) -> None:
+        type(self).opened += 1
+        self.left = good
+
+    def isOpened(self) -> bool:
+        return True
+
+    def read(self):
+        time.sleep(0.005)  # a 200 fps camera
+        if self.left <= 0:
+            return False, None
+        self.left -= 1
+        return True, np.full((8, 8, 3), 100, np.uint8)
+
+    def release(self) -> None:
+        pass
+
+
+def test_live_source_reopens_after_the_device_goes_away():
+    _FlakyCapture.opened = 0
+    plan = iter([3, 0, 1000])  # frames per opening: works, fails, works again
+    source = VideoSource(0, factory=lambda t: _FlakyCapture(next(plan)), live=True, retry_s=0.05)
+    try:
+        assert source.grab(2.0).shape == (8, 8, 3)
+        assert _wait_until(lambda: _FlakyCapture.opened >= 3)
+        assert float(source.grab(2.0).mean()) == 100.0
+    finally:
+        source.close()
