@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from core import mission as missions
+from core import planner
 from core.clock import Clock, SystemClock
 from core.devices import Camera, MoveOutcome, RobotLink, SensorFeed
 from core.errors import DeviceError, FieldwatchError, InputError, PlanError
@@ -980,7 +981,7 @@ class Engine:
             return
         preview = self._preview(fmap, trip, grid)
         m.legs = len(trip.stops)
-        m.path = tuple(c for leg in preview for c in leg.path)
+        m.path = tuple(c for _, leg in preview for c in leg.path)
         m.viewpoints = tuple(s.cell for s in trip.stops if s.subfield is not None)
         m.driven = [self._cell()]
         self._publish(
@@ -1003,6 +1004,7 @@ class Engine:
         remaining = {sid: len(v) for sid, v in missions.stops_by_subfield(trip).items()}
         low_battery = False
         seq = [0]
+        tried = {s.cell for s in trip.stops}
         try:
             for i, stop in enumerate(trip.stops):
                 if low_battery and stop.subfield is not None:
@@ -1011,6 +1013,14 @@ class Engine:
                 self._set_robot_state("driving" if stop.subfield else "returning")
                 planned = preview[i] if i < len(preview) else None
                 arrived = await self._drive(m, stop, grid, planned, seq)
+                if not arrived and stop.subfield is not None:
+                    tried.add(stop.cell)
+                    for alt in self._alternatives(stop, grid, tried):
+                        tried.add(alt.cell)
+                        if await self._drive(m, alt, grid, None, seq):
+                            arrived, stop = True, alt
+                            m.viewpoints = (*m.viewpoints, alt.cell)
+                            break
                 if stop.subfield is None:
                     if not arrived:
                         raise _Stopped("failed", "the dock cannot be reached")
@@ -1060,19 +1070,36 @@ class Engine:
         self._end_mission(m, "done", "low battery" if low_battery else None)
         self._set_robot_state("idle")
 
-    def _preview(self, fmap: FieldMap, trip: Trip, grid: np.ndarray) -> list[Leg]:
-        """The legs as planned from where the robot stands, each from the previous stop."""
-        legs: list[Leg] = []
+    def _preview(self, fmap: FieldMap, trip: Trip, grid: np.ndarray) -> list[tuple[Pose, Leg]]:
+        """The legs as planned from where the robot stands, each from the previous stop,
+        with the pose each starts from."""
+        legs: list[tuple[Pose, Leg]] = []
         pose = self._pose
         for stop in trip.stops:
             try:
                 leg = self._plan(fmap, pose, stop, grid)
             except PlanError:
                 break
-            legs.append(leg)
+            legs.append((pose, leg))
             x, y = fmap.cell_center_mm(stop.cell)
             pose = Pose(x, y, leg.final_heading_deg)
         return legs
+
+    def _alternatives(self, stop: Stop, grid: np.ndarray, tried: set[Cell]) -> list[Stop]:
+        """Other viewpoints of the stop's subfield, reachable now, nearest first (two at most)."""
+        if stop.subfield is None:
+            return []
+        here = missions.nearest_navigable(grid, self._cell())
+        if here is None:
+            return []
+        sub = self._fmap.subfield(stop.subfield)
+        dist = planner.distance_field(grid, here, self.settings.connectivity)
+        cands = sorted(
+            (int(dist[v]), v)
+            for v in ((int(r), int(c)) for r, c in sub.viewpoints)
+            if grid[v] and dist[v] >= 0 and v not in tried
+        )
+        return [Stop(v, sub.id, missions.face_heading(self._fmap, sub, v)) for _, v in cands[:2]]
 
     def _plan(self, fmap: FieldMap, pose: Pose, stop: Stop, grid: np.ndarray) -> Leg:
         return missions.plan_leg(
@@ -1086,7 +1113,12 @@ class Engine:
         )
 
     async def _drive(
-        self, m: _Mission, stop: Stop, grid: np.ndarray, planned: Leg | None, seq: list[int]
+        self,
+        m: _Mission,
+        stop: Stop,
+        grid: np.ndarray,
+        planned: tuple[Pose, Leg] | None,
+        seq: list[int],
     ) -> bool:
         """Drive to `stop`; True when there, False when it cannot be reached.
 
@@ -1097,11 +1129,9 @@ class Engine:
         clean = True
         while True:
             self._check_stop()
-            leg = (
-                planned
-                if (clean and planned is not None and self._at_planned(planned, fmap))
-                else None
-            )
+            leg = None
+            if clean and planned is not None and self._still_valid(planned, grid):
+                leg = planned[1]
             if leg is None:
                 try:
                     leg = self._plan(fmap, self._pose, stop, grid)
@@ -1132,12 +1162,16 @@ class Engine:
                 return False
             await self._locate_after_leg()
 
-    def _at_planned(self, leg: Leg, fmap: FieldMap) -> bool:
-        if not leg.path:
+    def _still_valid(self, planned: tuple[Pose, Leg], grid: np.ndarray) -> bool:
+        """A previewed leg still applies: the robot is where (and as) it was planned from, and
+        no cell it crosses has been found blocked since."""
+        start, leg = planned
+        p = self._pose
+        if math.hypot(start.x_mm - p.x_mm, start.y_mm - p.y_mm) > 1.0:
             return False
-        here = self._cell()
-        x, y = fmap.cell_center_mm(leg.path[0])
-        return here == leg.path[0] and math.hypot(x - self._pose.x_mm, y - self._pose.y_mm) <= 1.0
+        if abs(normalize_deg(start.heading_deg - p.heading_deg)) > 0.1:
+            return False
+        return all(bool(grid[c]) for c in planner.trace(leg.path))
 
     async def _execute(self, m: _Mission, leg: Leg, seq: list[int]) -> MoveOutcome | None:
         """Run a leg's commands; None when all completed, else the outcome that did not."""

@@ -535,19 +535,33 @@ async def test_async_report_gets_the_verdict_and_its_failure_is_a_fault() -> Non
     assert rig.kinds("mission", state="finished")
 
 
-async def test_a_viewpoint_that_cannot_be_reached_is_skipped_and_reported(tmp_path: Path) -> None:
+async def test_a_viewpoint_that_cannot_be_reached_is_replaced_by_another(tmp_path: Path) -> None:
     rig = await make_rig(tmp_path, settings=EngineSettings(alarm=POLICY, auto_dispatch=False))
     from core.mission import choose_viewpoints
 
-    chosen = choose_viewpoints(rig.fmap.subfield("S3"), 3)
-    # Something stands on one of the chosen viewpoints (but not on the way to the others).
+    sub = rig.fmap.subfield("S3")
+    chosen = choose_viewpoints(sub, 3)
+    # Something the map does not show stands on one of the chosen viewpoints.
     target = chosen[1]
     rig.robot.obstacles.add(target)
     await rig.engine.handle({"cmd": "inspect", "subfield": "S3"})
     await wait_for(lambda: at_dock(rig) and bool(rig.kinds("inspection")), rig.clock)
     insp = rig.kinds("inspection")[0]
-    assert insp["verdict"] == "incomplete"
-    reasons = {tuple(v["cell"]): v["reason"] for v in insp["viewpoints"]}
-    assert reasons[target] == "not reached"
-    assert sum(v["vwc_pct"] is not None for v in insp["viewpoints"]) == 2
+    cells = [tuple(v["cell"]) for v in insp["viewpoints"]]
+    assert insp["verdict"] == "confirmed" and len(cells) == 3
+    assert target not in cells and set(cells) <= set(sub.viewpoints)
+    assert rig.camera.seen == ["S3", "S3", "S3"]
     assert target not in cells_visited(rig.robot.trace, rig.fmap)
+
+
+async def test_a_subfield_walled_in_mid_trip_is_reported_incomplete(tmp_path: Path) -> None:
+    rig = await make_rig(tmp_path, settings=EngineSettings(alarm=POLICY, auto_dispatch=False))
+    # Every way into S2's border is blocked, though the map says it is free.
+    rig.robot.obstacles |= {(r, c) for r in range(0, 17) for c in (20, 21, 37, 38)}
+    rig.robot.obstacles |= {(r, c) for r in (2, 3, 15, 16) for c in range(20, 39)}
+    await rig.engine.handle({"cmd": "inspect", "subfield": "S2", "quick": True})
+    await wait_for(lambda: at_dock(rig) and bool(rig.kinds("inspection")), rig.clock, 7200.0)
+    insp = rig.kinds("inspection")[0]
+    assert insp["verdict"] == "incomplete"
+    assert all(v["reason"] == "not reached" for v in insp["viewpoints"])
+    assert not cells_visited(rig.robot.trace, rig.fmap) & rig.robot.obstacles
