@@ -64,6 +64,8 @@ class AerialAnalysis:
     """The binary threshold that was used (Otsu's or the given one)."""
     homography: np.ndarray
     """3x3 matrix taking source image pixels to field millimetres."""
+    robot_source: str | None = None
+    """Where `map.robot` comes from: `marker`, `dock` (configured, no marker seen) or None."""
 
 
 # The field is looked for on a copy whose long side is about this many pixels.
@@ -100,6 +102,7 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
     white, threshold = path_mask(rectified, params, field_px)
 
     robot = _find_robot_pose(image, corners, params)
+    source = "marker" if robot is not None else None
     stand = robot
     if stand is None and params.dock_mm is not None:
         stand = Pose(params.dock_mm[0], params.dock_mm[1], params.dock_heading_deg)
@@ -116,6 +119,7 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
     dock = _dock(navigable, params)
     if robot is None and params.dock_mm is not None:
         robot = Pose(params.dock_mm[0], params.dock_mm[1], params.dock_heading_deg)
+        source = "dock"
     fmap = FieldMap(
         navigable=navigable,
         cell_mm=float(params.cell_mm),
@@ -130,7 +134,7 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
         corners.astype(np.float32),
         np.array([[0, 0], [w_mm, 0], [w_mm, h_mm], [0, h_mm]], np.float32),
     )
-    return AerialAnalysis(fmap, rectified, white, threshold, homography)
+    return AerialAnalysis(fmap, rectified, white, threshold, homography, source)
 
 
 def _check_params(p: AerialParams) -> None:

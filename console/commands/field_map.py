@@ -10,7 +10,7 @@ from rich.console import Console
 
 from console.maprender import render_map
 from console.output import print_json
-from core.aerial import AerialParams, build_field_map
+from core.aerial import AerialParams, analyse_field
 from core.grid import FieldMap, field_map_to_dict
 from core.imageio import read_image
 
@@ -151,7 +151,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def summary(fmap: FieldMap, marker_seen: bool) -> str:
+def summary(fmap: FieldMap, robot_source: str | None) -> str:
     """The lines under the render: grid, subfields, robot, dock."""
     rows, cols = fmap.shape
     lines = [
@@ -167,10 +167,10 @@ def summary(fmap: FieldMap, marker_seen: bool) -> str:
         )
     if fmap.robot is not None:
         cell = fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)
-        source = "marker" if marker_seen else "dock"
         lines.append(
             f"robot: cell ({cell[0]}, {cell[1]}) at ({fmap.robot.x_mm:.0f}, "
-            f"{fmap.robot.y_mm:.0f}) mm, heading {fmap.robot.heading_deg:.1f} deg ({source})"
+            f"{fmap.robot.y_mm:.0f}) mm, heading {fmap.robot.heading_deg:.1f} deg "
+            f"({robot_source or 'given'})"
         )
     else:
         lines.append("robot: no marker seen")
@@ -181,17 +181,15 @@ def summary(fmap: FieldMap, marker_seen: bool) -> str:
 def run(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     image = read_image(args.image)
-    fmap = build_field_map(image, params)
+    analysis = analyse_field(image, params)
+    fmap = analysis.map
     if args.json:
         print_json(field_map_to_dict(fmap))
         return 0
     text = render_map(fmap)
-    marker_seen = fmap.robot is not None and params.dock_mm is None
-    if fmap.robot is not None and params.dock_mm is not None:
-        marker_seen = (fmap.robot.x_mm, fmap.robot.y_mm) != params.dock_mm
     if sys.stdout.isatty():
         Console(highlight=False).print(text)
     else:
         sys.stdout.write(text.plain + "\n")
-    sys.stdout.write(summary(fmap, marker_seen) + "\n")
+    sys.stdout.write(summary(fmap, analysis.robot_source) + "\n")
     return 0

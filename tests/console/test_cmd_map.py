@@ -98,6 +98,17 @@ def test_options_change_the_grid(photo: tuple[Path, object]) -> None:
     assert set("".join(strict["navigable"])) == {"0"}
 
 
+def test_dock_pose_without_marker(tmp_path: Path) -> None:
+    image, _truth = render_aerial(paper_scene(zoom=0.6))
+    path = tmp_path / "empty.png"
+    cv2.imwrite(str(path), image)
+    none = run_cli(str(path))
+    assert "robot: no marker seen" in none.stdout and "R" not in none.stdout.split("\n. ")[0]
+    docked = run_cli(str(path), "--dock", "1000,1450")
+    assert "robot: cell (29, 20) at (1000, 1450) mm, heading 90.0 deg (dock)" in docked.stdout
+    assert "dock: (29, 20)" in docked.stdout
+
+
 def test_other_field_size(tmp_path: Path) -> None:
     image, _truth = render_aerial(paper_scene(field_mm=(3000.0, 1200.0), zoom=0.75))
     path = tmp_path / "wide.png"
