@@ -341,7 +341,7 @@ class Engine:
         try:
             await self._robot.stop()
             self._set_link("robot", "up")
-        except DeviceError as exc:
+        except Exception as exc:  # a missing port must not keep the sensors unwatched
             self._set_link("robot", "down")
             self._fault("robot", f"could not stop the robot at start: {exc}")
         if self._store is not None:
@@ -504,7 +504,7 @@ class Engine:
         # First, before any other await of ours: straight to the robot.
         try:
             await self._robot.estop()
-        except DeviceError as exc:
+        except Exception as exc:  # whatever the adapter did, the engine itself stops all motion
             self._fault("robot", f"e-stop could not reach the robot: {exc}")
         self._estopped = True
         self._stop_reason = _Stopped("aborted", "e-stop")
@@ -523,7 +523,7 @@ class Engine:
             self._stop_reason = _Stopped("aborted", reason)
         try:
             await self._robot.stop()
-        except DeviceError as exc:
+        except Exception as exc:  # the mission still ends: the stop flag is set already
             self._fault("robot", f"stop could not reach the robot: {exc}")
         self._cancel_queued("aborted", reason)
         return running or queued
