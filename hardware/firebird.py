@@ -186,11 +186,15 @@ class FirebirdDriver:
             return None
 
     def _drain(self) -> None:
+        """Drop stale input before a new exchange; a late DONE still counts in the pose."""
         while True:
             try:
-                self._rx.get_nowait()
+                item = self._rx.get_nowait()
             except queue.Empty:
                 return
+            report = parse_done(item.value) if item.kind == "line" else None
+            if report is not None:
+                self._account_report(report)
 
     # -- reader ------------------------------------------------------------------------
     def _read_loop(self) -> None:

@@ -600,3 +600,24 @@ async def test_cancelling_an_async_move_stops_the_robot():
         assert twin.moving is None
         assert "rx S" in rx(twin)
         await robot.close()
+
+
+def test_a_late_done_after_a_link_fault_still_counts_in_the_pose():
+    """The robot reports only after the driver gave up: its DONE is accounted when it comes."""
+    replies = {b"F 100\n": b"OK\n", b"S\n": b"", b"PING\n": b"PONG\n"}
+    robot = ScriptedRobot(lambda line: replies.get(line, b""), line_mode=True)
+    link = SerialLink(robot.path, timeout_s=0.02)
+    driver = FirebirdDriver(
+        link, spec_for("position"), clock=SimClock(), start_pose=START, time_scale=SCALE
+    )
+    try:
+        with pytest.raises(LinkFault, match="did not report after stop"):
+            driver.move(Forward(100))
+        assert [line for _, line in robot.received] == [b"F 100\n", b"S\n", b"S\n"]
+        assert driver.pose == START and driver.pose_uncertain
+        os.write(robot.master, b"DONE F 101.4 STOPPED\n")  # it had driven after all
+        assert driver.ping()
+        assert driver.pose.x_mm == pytest.approx(START.x_mm + 101.4)
+    finally:
+        driver.close()
+        robot.close()
