@@ -20,6 +20,7 @@ from hardware.xbee import (
     ATCommand,
     ATResponse,
     FrameDecoder,
+    FrameError,
     IOSampleFrame,
     ModemStatus,
     RemoteATCommand,
@@ -370,7 +371,8 @@ class XBeeCoordinatorTwin:
                 if frames and self.reply_latency_s > 0:
                     self._stop.wait(self.reply_latency_s)
                 for data in frames:
-                    self._handle(data)
+                    with contextlib.suppress(ValueError):  # e.g. a non-ASCII AT command name
+                        self._handle(data)
             if self._next_sample is not None:
                 now = self.time_fn()
                 if now >= self._next_sample:
@@ -381,8 +383,8 @@ class XBeeCoordinatorTwin:
     def _handle(self, data: bytes) -> None:
         try:
             frame = parse_frame(data)
-        except Exception:
-            return
+        except FrameError:
+            return  # a real radio ignores frames it cannot make sense of
         if isinstance(frame, ATCommand):
             self._handle_at(frame)
         elif isinstance(frame, RemoteATCommand):
