@@ -228,3 +228,11 @@ def test_garbage_and_corruption_reach_the_wire() -> None:
     decoder = FrameDecoder(escaped=True)
     samples = [f for f in map(parse_frame, decoder.feed(raw)) if isinstance(f, IOSampleFrame)]
     assert len(samples) == 1 and decoder.bad_frames == 1 and decoder.dropped_bytes >= 3
+
+
+def test_nonsense_frames_do_not_stop_the_twin() -> None:
+    with XBeeCoordinatorTwin(ROUTERS, api_mode=1, interval_s=0, source=source) as twin:
+        exchange(twin.port, b"\x08\x01\xff\xfe", escaped=False)  # AT name not ASCII
+        exchange(twin.port, b"\x17\x01\x00", escaped=False)  # remote AT cut short
+        replies = exchange(twin.port, ATCommand(9, "NI").build(), escaped=False)
+    assert ATResponse(9, "NI", 0, b"FIELD-COORD") in replies
