@@ -42,8 +42,7 @@ REMOTE_TX_FAILURE = 4
 DELIVERY_OK = 0x00
 DELIVERY_ADDRESS_NOT_FOUND = 0x24
 
-# What an XBee S2C (XB24C hardware 0x22) running Zigbee coordinator firmware 0x405F
-# answers; digi-xbee derives the protocol (Zigbee) and role (CE=1: coordinator) from these.
+# Parameters a host may read but not set (the radio answers "invalid parameter").
 _READ_ONLY = frozenset({"HV", "VR", "SH", "SL", "MY", "AI", "OP", "OI", "%V", "DB", "NP"})
 
 
@@ -129,6 +128,8 @@ class XBeeCoordinatorTwin:
         self.reply_latency_s = reply_latency_s
         """How long the radio takes to answer a command (a real one takes milliseconds)."""
         addr = parse_addr64(addr64)
+        # What an XBee S2C (XB24C hardware 0x22) with Zigbee coordinator firmware 0x405F
+        # answers; digi-xbee derives the protocol (Zigbee) and role (CE=1) from these.
         self.params: dict[str, bytes] = {
             "AP": bytes((api_mode,)),
             "HV": b"\x22\x41",
