@@ -1,0 +1,367 @@
+"""The composition root: a configuration becomes devices, the devices an Engine.
+
+`build_simulated` runs everything on `hardware.sim.world.SimWorld` (the paper's field, its
+twins on real pseudo-terminals, the real drivers); `build_from_config` on the hardware a
+configuration file names (any device given as `"sim"` is simulated). Both return a
+`System`; `await system.start()` starts the engine (which stops the robot first) and
+`await system.close()` stops it, the robot first, then the adapters and the world.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import inspect
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from core.aerial import AerialParams, build_field_map
+from core.calibration import default_profile, load_profile
+from core.clock import Clock, SystemClock
+from core.config import Config
+from core.engine import Engine, EngineSettings
+from core.errors import DeviceError
+from core.grid import FieldMap, Pose
+from core.imageio import read_image
+from core.marker import find_robot
+from core.mission import InspectionResult
+from core.moisture import estimate
+from core.paths import data_dir as resolve_data_dir
+from core.store import Store
+from hardware.camera import AsyncCamera, FrameSource, open_camera
+from hardware.firebird import AsyncFirebird, FirebirdDriver
+from hardware.sensor_feed import XBeeSensorFeed
+from hardware.serialport import SerialLink
+from hardware.sim.world import SimWorld
+
+log = logging.getLogger("fieldwatch.compose")
+
+# Aerial frames may take a while from a network camera; the map is built rarely.
+_AERIAL_TIMEOUT_S = 10.0
+
+
+@dataclass
+class System:
+    """An Engine wired to its adapters, and what must be closed after it."""
+
+    engine: Engine
+    config: Config
+    clock: Clock
+    store: Store | None
+    data_dir: Path | None
+    world: SimWorld | None = None
+    """The simulated field, when any device is simulated."""
+    robot: AsyncFirebird | None = None
+    feed: XBeeSensorFeed | None = None
+    _closers: list[Callable[[], Any]] = field(default_factory=list)
+    _loop: asyncio.AbstractEventLoop | None = None
+    _closed: bool = False
+
+    async def start(self) -> System:
+        """Start the engine: the robot is sent a stop before anything else moves."""
+        self._loop = asyncio.get_running_loop()
+        await self.engine.start()
+        return self
+
+    async def close(self) -> None:
+        """Stop the engine (it stops the robot first), then the adapters, store and world."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            await self.engine.stop()
+        except Exception:  # shutting down must go on whatever the engine says
+            log.exception("engine stop failed")
+        for closer in reversed(self._closers):
+            try:
+                out = closer()
+                if inspect.isawaitable(out):
+                    await out
+            except Exception:
+                log.exception("closing %r failed", closer)
+
+    async def __aenter__(self) -> System:
+        return await self.start()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    def on_link(self, link: str) -> Callable[[str], None]:
+        """A thread-safe callback adapters call with `up`/`down` for `link`."""
+
+        def report(state: str) -> None:
+            loop = self._loop
+            if loop is not None and not loop.is_closed():
+                with contextlib.suppress(RuntimeError):
+                    loop.call_soon_threadsafe(self.engine.set_link, link, state)
+
+        return report
+
+
+def build_simulated(
+    speed: float = 1.0,
+    data_dir: str | Path | None = None,
+    *,
+    seed: int = 0,
+    store: bool = True,
+    config: Config | None = None,
+    world: SimWorld | None = None,
+    settings: dict[str, Any] | None = None,
+    **world_options: Any,
+) -> System:
+    """The engine on the simulated study field, `speed` times faster than real time.
+
+    `world_options` go to `SimWorld` (moisture, sample interval, ...); `settings` override
+    `EngineSettings`. `store=False` keeps no history (tests, demos).
+    """
+    cfg = config or Config.simulated()
+    if world is None:
+        world = SimWorld(speed, seed, config=cfg, **world_options)
+    return build_from_config(
+        cfg, data_dir=data_dir, store=store, world=world, settings=settings, _all_sim=True
+    )
+
+
+def build_from_config(
+    config: Config,
+    *,
+    data_dir: str | Path | None = None,
+    store: bool = True,
+    speed: float = 1.0,
+    world: SimWorld | None = None,
+    settings: dict[str, Any] | None = None,
+    _all_sim: bool = False,
+) -> System:
+    """The engine on the devices `config` names; devices given as `"sim"` are simulated
+    (at `speed`, on a `SimWorld` made here unless one is given)."""
+    sims = set(config.simulated_devices) | (
+        {"robot", "network", "field", "camera"} if _all_sim else set()
+    )
+    if sims and world is None:
+        world = SimWorld(speed, config=config)
+    closers: list[Callable[[], Any]] = []
+    try:
+        return _wire(config, sims, world, data_dir, store, settings or {}, closers)
+    except BaseException:
+        for closer in reversed(closers):
+            with contextlib.suppress(Exception):
+                out = closer()
+                if inspect.iscoroutine(out):
+                    out.close()
+        raise
+
+
+def _wire(
+    config: Config,
+    sims: set[str],
+    world: SimWorld | None,
+    data_dir: str | Path | None,
+    keep_store: bool,
+    overrides: dict[str, Any],
+    closers: list[Callable[[], Any]],
+) -> System:
+    clock: Clock
+    if world is not None:
+        world.start()
+        closers.append(world.stop)
+        clock = world.clock
+        scale = world.speed
+    else:
+        clock, scale = SystemClock(), 1.0
+    params = config.field.params
+
+    # The field map, and where fresh aerial photos come from.
+    aerial: FrameSource | None = None
+    if "field" in sims:
+        assert world is not None
+        fmap = world.field_map
+        aerial = world.aerial_camera
+    elif config.field.image is not None:
+        fmap = build_field_map(read_image(config.field.image), params)
+    else:
+        assert config.field.camera is not None
+        aerial = open_camera(config.field.camera)
+        closers.append(aerial.close)
+        fmap = build_field_map(aerial.grab(_AERIAL_TIMEOUT_S), params)
+    sensors_cells = dict(fmap.sensors)
+
+    # The robot.
+    spec = config.robot.spec
+    if scale != 1.0:
+        # Waits are in engine time; at N x speed a real-time reply must still fit in them.
+        spec = dataclasses.replace(
+            spec,
+            ack_timeout_s=max(spec.ack_timeout_s, 0.3 * scale),
+            heartbeat_s=max(spec.heartbeat_s, 0.5 * scale),
+        )
+    robot_port = world.robot_port if "robot" in sims and world is not None else config.robot.port
+    link = SerialLink(robot_port, spec.baudrate, timeout_s=0.05, connect="robot" in sims)
+    start_pose = fmap.robot or _dock_pose(fmap)
+    driver = FirebirdDriver(link, spec, clock=clock.now, start_pose=start_pose, time_scale=scale)
+    robot = AsyncFirebird(driver)
+    closers.append(robot.close)
+
+    # The sensor network.
+    net = config.network
+    port = world.xbee_port if "network" in sims and world is not None else net.port
+    system_holder: list[System] = []
+
+    def on_feed_link(state: str) -> None:
+        if system_holder:
+            system_holder[0].on_link("sensors")(state)
+
+    feed = XBeeSensorFeed(
+        port, net.mode, net.baudrate, clock=clock.now, on_link=on_feed_link
+    ).start(connect="network" in sims)
+    closers.append(feed.close)
+
+    # The robot's camera and the moisture estimate.
+    if "camera" in sims:
+        assert world is not None
+        camera = AsyncCamera(world.robot_camera)
+    else:
+        camera = AsyncCamera(config.camera.source)
+    closers.append(camera.close)
+    profile = (
+        load_profile(config.moisture.calibration)
+        if config.moisture.calibration is not None
+        else default_profile()
+    )
+
+    # History.
+    store: Store | None = None
+    directory: Path | None = None
+    if keep_store:
+        directory = resolve_data_dir(data_dir or config.storage.data_dir)
+        store = Store.open(directory, clock=clock.now)
+        closers.append(store.close)
+
+    localise = None
+    map_source = None
+    if aerial is not None:
+        source = aerial
+        localise = _localiser(source, fmap, params)
+
+        async def map_source() -> FieldMap:
+            frame = await asyncio.to_thread(source.grab, _AERIAL_TIMEOUT_S)
+            fresh = await asyncio.to_thread(build_field_map, frame, params)
+            return dataclasses.replace(fresh, sensors=sensors_cells)
+
+    elif config.field.image is not None:
+        image_path = config.field.image
+
+        def map_source() -> FieldMap:
+            fresh = build_field_map(read_image(image_path), params)
+            return dataclasses.replace(fresh, sensors=sensors_cells)
+
+    report = _reporter(feed, net.report_address) if net.report_address else None
+    values: dict[str, Any] = {}
+    if scale != 1.0:
+        values["tick_s"] = max(1.0, 0.02 * scale)
+    values.update(overrides)
+    settings = EngineSettings.from_config(config, **values)
+    engine = Engine(
+        fmap,
+        sensors=config.sensors,
+        robot=robot,
+        feed=feed,
+        camera=camera,
+        store=store,
+        clock=clock,
+        settings=settings,
+        estimator=lambda frame: estimate(frame, profile),
+        localise=localise,
+        report=report,
+        map_source=map_source,
+    )
+    system = System(
+        engine=engine,
+        config=config,
+        clock=clock,
+        store=store,
+        data_dir=directory,
+        world=world,
+        robot=robot,
+        feed=feed,
+        _closers=closers,
+    )
+    system_holder.append(system)
+    return system
+
+
+def _dock_pose(fmap: FieldMap) -> Pose:
+    x, y = fmap.cell_center_mm(fmap.dock or (0, 0))
+    return Pose(x, y, 90.0)
+
+
+def locate_robot(image: np.ndarray, corners_px: np.ndarray, params: AerialParams) -> Pose | None:
+    """The robot's pose from its marker in an aerial photo of the field with known corners."""
+    mpp = params.marker_mm_per_px
+    w, h = params.field_mm[0] / mpp, params.field_mm[1] / mpp
+    dst = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    m = cv2.getPerspectiveTransform(np.asarray(corners_px, np.float32), dst.astype(np.float32))
+    rect = cv2.warpPerspective(
+        image, m, (round(w), round(h)), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    if rect.ndim == 3:
+        rect = cv2.cvtColor(rect, cv2.COLOR_BGR2GRAY)
+    pose = find_robot(rect, mpp, params.marker_id)
+    if pose is None or not (
+        0 <= pose.x_mm < params.field_mm[0] and 0 <= pose.y_mm < params.field_mm[1]
+    ):
+        return None
+    return pose
+
+
+def _localiser(source: FrameSource, fmap: FieldMap, params: AerialParams) -> Callable[[], Any]:
+    corners = fmap.corners_px
+
+    async def localise() -> Pose | None:
+        if corners is None:
+            return None
+        try:
+            frame = await asyncio.to_thread(source.grab, _AERIAL_TIMEOUT_S)
+        except DeviceError as exc:
+            raise DeviceError(f"aerial camera: {exc}") from None
+        return await asyncio.to_thread(locate_robot, frame, corners, params)
+
+    return localise
+
+
+def report_payload(result: InspectionResult) -> bytes:
+    """The verdict as the radio carries it: `FW <subfield> <verdict> <mean VWC %|-> <mission>`."""
+    mean = (
+        "-"
+        if result.mean_vwc_pct is None or not math.isfinite(result.mean_vwc_pct)
+        else (f"{result.mean_vwc_pct:.1f}")
+    )
+    return f"FW {result.subfield} {result.verdict} {mean} {result.mission}\n".encode("ascii")
+
+
+def _reporter(feed: XBeeSensorFeed, address: str) -> Callable[[InspectionResult], Any]:
+    async def report(result: InspectionResult) -> None:
+        payload = report_payload(result)
+
+        def send() -> None:
+            frame_id = feed.send_transmit_request(address, payload)
+            if frame_id == 0:  # transparent mode: no status comes back
+                return
+            status = feed.wait_transmit_status(frame_id, 5.0)
+            if status is None:
+                raise DeviceError(f"no transmit status from the radio for {address}")
+            if not status.delivered:
+                raise DeviceError(
+                    f"verdict not delivered to {address} (status {status.delivery_status:#04x})"
+                )
+
+        await asyncio.to_thread(send)
+
+    return report
