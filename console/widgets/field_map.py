@@ -13,6 +13,7 @@ from textual.widgets import Static
 from console.maprender import render_map
 from console.widgets.model import ConsoleState
 from core.grid import FieldMap, field_map_from_dict
+from core.planner import trace
 
 MIN_GRID_ROWS = 3
 
@@ -20,9 +21,10 @@ MIN_GRID_ROWS = 3
 def map_arguments(state: ConsoleState) -> dict[str, Any]:
     """The keyword arguments of `render_map` for the console's state (pure)."""
     mission = state.mission
+    # Paths travel as waypoints (smoothed legs); the map marks every cell between them.
     return {
-        "path": mission.path if mission else (),
-        "driven": mission.driven if mission else (),
+        "path": trace(mission.path) if mission else (),
+        "driven": trace(mission.driven) if mission else (),
         "viewpoints": mission.viewpoints if mission else (),
         "robot": state.robot.pose,
         "states": state.states(),
@@ -82,21 +84,19 @@ class FieldMapPanel(Static):
             self._fmap = field_map_from_dict(state.map)
             self._map_version = state.map_version
         cols, rows = max(self.content_size.width, 8), max(self.content_size.height, 4)
-        args = map_arguments(state)
+        mission = state.mission
         key = (
             self._map_version,
             cols,
             rows,
-            args["path"],
-            args["driven"],
-            args["viewpoints"],
-            args["robot"],
-            tuple(sorted(args["states"].items())),
+            (mission.path, mission.driven, mission.viewpoints) if mission else None,
+            state.robot.pose,
+            tuple(sorted(state.states().items())),
         )
         if key == self._last_key:
             return
         assert self._fmap is not None
-        self._set(*fit_map(self._fmap, cols, rows, **args), key)
+        self._set(*fit_map(self._fmap, cols, rows, **map_arguments(state)), key)
 
     def _set(self, grid: Text, legend: Text, key: Any) -> None:
         self._last_key = key

@@ -211,3 +211,114 @@ def screen_lines(app: Any) -> list[str]:
 
 def screen_text(app: Any) -> str:
     return "\n".join(screen_lines(app))
+
+
+# -- seams below a real engine: a robot, a camera and a sensor feed in virtual time -------
+
+
+class StepRobot:
+    """A RobotLink moving its pose in steps of virtual time (10 mm, 5 deg), stoppable."""
+
+    def __init__(self, clock: Any, pose: Any) -> None:
+        from core.grid import Pose
+
+        self.clock = clock
+        self._pose: Pose = pose
+        self.estopped = False
+        self._stop = False
+        self.moves: list[Any] = []
+        self.stops = 0
+        self._halted = asyncio.Event()
+
+    @property
+    def pose(self) -> Any:
+        return self._pose
+
+    async def move(self, command: Any) -> Any:
+        from core.devices import MoveOutcome
+        from core.motion import Forward, Rotate, apply
+
+        self.moves.append(command)
+        if self.estopped:
+            return MoveOutcome(command, 0.0, False, "estop")
+        self._stop = False
+        self._halted.clear()
+        rotate = isinstance(command, Rotate)
+        total = command.deg if rotate else command.mm
+        step, rate = (5.0, 90.0) if rotate else (10.0, 200.0)
+        done = 0.0
+        sign = 1.0 if total >= 0 else -1.0
+        while abs(done) < abs(total) - 1e-9:
+            d = sign * min(step, abs(total) - abs(done))
+            await self._sleep(abs(d) / rate)
+            if self._stop:
+                return MoveOutcome(command, done, False, "estop" if self.estopped else "abort")
+            self._pose = apply(self._pose, Rotate(d) if rotate else Forward(d))
+            done += d
+        return MoveOutcome(command, total, True)
+
+    async def _sleep(self, seconds: float) -> None:
+        # A stop ends the wait at once, as a real robot halts without waiting for time.
+        sleep = asyncio.ensure_future(self.clock.sleep(seconds))
+        halt = asyncio.ensure_future(self._halted.wait())
+        await asyncio.wait({sleep, halt}, return_when=asyncio.FIRST_COMPLETED)
+        for f in (sleep, halt):
+            f.cancel()
+
+    async def stop(self) -> None:
+        self.stops += 1
+        self._stop = True
+        self._halted.set()
+
+    async def estop(self) -> None:
+        self.estopped = True
+        self._stop = True
+        self._halted.set()
+
+    async def reset(self) -> None:
+        self.estopped = False
+
+    async def ping(self) -> bool:
+        return True
+
+    async def battery_v(self) -> float | None:
+        return 11.9
+
+
+class SoilCamera:
+    """A Camera rendering, with the project's soil generator, the soil nearest the robot."""
+
+    def __init__(self, robot: StepRobot, fmap: Any, truth: dict[str, float]) -> None:
+        self.robot, self.fmap, self.truth = robot, fmap, truth
+        self.grabs = 0
+
+    async def grab(self, timeout_s: float) -> Any:
+        from hardware.sim.soil_image import render_soil
+
+        p = self.robot.pose
+        r, c = p.y_mm / self.fmap.cell_mm, p.x_mm / self.fmap.cell_mm
+        nearest = min(
+            self.fmap.subfields, key=lambda s: (s.centroid[0] - r) ** 2 + (s.centroid[1] - c) ** 2
+        )
+        self.grabs += 1
+        return render_soil(self.truth[nearest.id], size=(320, 240), seed=self.grabs).frame
+
+
+class PushFeed:
+    """A SensorFeed the test pushes samples into."""
+
+    def __init__(self) -> None:
+        self.queue: asyncio.Queue[Any] = asyncio.Queue()
+
+    def push(self, sample: Any) -> None:
+        self.queue.put_nowait(sample)
+
+    async def samples(self) -> AsyncIterator[Any]:
+        while True:
+            yield await self.queue.get()
+
+
+def pin_volts(spec: Any, vwc: float) -> float:
+    """The XBee pin voltage at which `spec`'s two-point curve reads `vwc` (inverted by hand)."""
+    sensor_v = spec.dry_v + (spec.wet_v - spec.dry_v) * vwc / spec.wet_pct
+    return sensor_v / spec.divider
