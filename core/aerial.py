@@ -41,7 +41,7 @@ class AerialParams:
 
     Must exceed the distance from the middle of the largest soil region to the path.
     """
-    tape_ratio: float = 0.45
+    tape_ratio: float = 0.4
     """Tape pixels are darker than this fraction of the brightest pixels near them."""
     min_field_frac: float = 0.02
     """The field must cover at least this fraction of the image."""
@@ -206,7 +206,9 @@ def find_field_quad(value: np.ndarray, params: AerialParams = AerialParams()) ->
         crop = (labels[y0[k] : y0[k] + bh[k], x0[k] : x0[k] + bw[k]] == k).astype(np.uint8)
         quad = _quad_of_region(crop, float(area[k]))
         if quad is not None:
-            return quad + np.array([x0[k], y0[k]], np.float64)
+            quad = quad + np.array([x0[k], y0[k]], np.float64)
+            edges = _edge_quad(value, quad)
+            return edges if edges is not None else quad
     raise FieldNotFoundError(
         "no field found: no closed region bounded by dark tape is fully in view "
         "(check that the whole taped boundary is in the picture and darker than the soil)"
@@ -250,7 +252,24 @@ def _quad_of_region(mask: np.ndarray, area: float) -> np.ndarray | None:
 
 
 def _refine_quad(quad: np.ndarray, points: np.ndarray) -> np.ndarray | None:
-    """Corners from straight lines fitted to each side's boundary pixels (sub-pixel)."""
+    """Corners from straight lines fitted to each side's boundary pixels (sub-pixel).
+
+    Refitted a few times on the pixels near the previous lines, so that dents (dark
+    clutter touching the tape, a cut corner of the first outline) drop out.
+    """
+    corners = quad
+    for tol_scale in (0.01, 0.004, 0.0):
+        refined = _fit_sides(corners, points, tol_scale)
+        if refined is None:
+            return None
+        corners = refined
+    size = float(np.linalg.norm(np.ptp(quad, axis=0)))
+    if np.max(np.linalg.norm(corners - quad, axis=1)) > 0.05 * size:
+        return None
+    return corners
+
+
+def _fit_sides(quad: np.ndarray, points: np.ndarray, tol_scale: float) -> np.ndarray | None:
     centre = quad.mean(axis=0)
     lines = []
     for i in range(4):
@@ -261,18 +280,87 @@ def _refine_quad(quad: np.ndarray, points: np.ndarray) -> np.ndarray | None:
         rel = points - a
         t = rel @ d / length
         off = rel @ n
-        tol = max(2.0, 0.01 * length)
-        sel = points[(t > 0.1) & (t < 0.9) & (np.abs(off) < tol)]
+        tol = max(2.0, tol_scale * length)
+        sel = points[(t > 0.05) & (t < 0.95) & (np.abs(off) < tol)]
         if len(sel) < 10:
             return None
         vx, vy, x, y = cv2.fitLine(sel.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
         direction = np.array([vx, vy], np.float64)
         normal = np.array([-vy, vx], np.float64)
         p = np.array([x, y], np.float64)
-        # Boundary pixel centres lie half a pixel inside the edge between field and tape.
+        # Boundary pixel centres lie half a pixel inside the edge between field and tape;
+        # lines are kept through the pixel centres until the last fit.
         if (p - centre) @ normal < 0:
             normal = -normal
-        lines.append((p + 0.5 * normal, direction))
+        lines.append((p + (0.5 * normal if tol_scale == 0.0 else 0.0), direction))
+    corners = []
+    for i in range(4):
+        p1, d1 = lines[i - 1]
+        p2, d2 = lines[i]
+        m = np.array([d1, -d2]).T
+        if abs(np.linalg.det(m)) < 1e-9:
+            return None
+        s, _t = np.linalg.solve(m, p2 - p1)
+        corners.append(p1 + s * d1)
+    return np.array(corners)
+
+
+# Intensity profiles across each side: from this far out (into the tape) to this far in.
+_PROFILE_OUT_PX = 4.0
+_PROFILE_IN_PX = 6.0
+_PROFILE_STEP_PX = 0.25
+_MIN_CONTRAST = 20.0
+
+
+def _edge_quad(value: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
+    """Corners from the tape's inner edge located to sub-pixel precision along each side.
+
+    Across every pixel of a side, the edge is where the brightness crosses halfway
+    between the tape (darkest just outside) and the field (just inside): a local
+    level, so dark soil, bright path, light gradients and the threshold used to
+    find the field do not move it. Profiles without that contrast (dark clutter
+    against the tape inside) are left out; a robust line goes through the rest.
+    """
+    centre = quad.mean(axis=0)
+    offsets = np.arange(-_PROFILE_OUT_PX, _PROFILE_IN_PX + 1e-9, _PROFILE_STEP_PX)
+    inner = offsets >= _PROFILE_IN_PX - 3.0
+    outer = offsets <= 0.0
+    lines = []
+    for i in range(4):
+        a, b = quad[i], quad[(i + 1) % 4]
+        length = float(np.linalg.norm(b - a))
+        d = (b - a) / length
+        n = np.array([-d[1], d[0]])
+        if (centre - a) @ n < 0:
+            n = -n  # n points into the field
+        t = np.arange(0.05 * length, 0.95 * length, 1.0)
+        base = a + t[:, None] * d
+        pts = base[:, None, :] + offsets[None, :, None] * n[None, None, :]
+        prof = cv2.remap(
+            value,
+            pts[..., 0].astype(np.float32),
+            pts[..., 1].astype(np.float32),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).astype(np.float32)
+        lo = prof[:, outer].min(axis=1)
+        hi = np.median(prof[:, inner], axis=1)
+        mid = (lo + hi) / 2.0
+        below = prof < mid[:, None]
+        # The edge: the last sample below halfway, walking out from the field's side.
+        rev = below[:, ::-1]
+        last = len(offsets) - 1 - np.argmax(rev, axis=1)
+        ok = (hi - lo >= _MIN_CONTRAST) & rev.any(axis=1) & (last < len(offsets) - 1)
+        if ok.sum() < 10:
+            return None
+        rows = np.flatnonzero(ok)
+        j = last[rows]
+        v0, v1 = prof[rows, j], prof[rows, j + 1]
+        frac = (mid[rows] - v0) / np.maximum(v1 - v0, 1e-6)
+        where = offsets[j] + np.clip(frac, 0.0, 1.0) * _PROFILE_STEP_PX
+        edge = base[rows] + where[:, None] * n[None, :]
+        vx, vy, x, y = cv2.fitLine(edge.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+        lines.append((np.array([x, y], np.float64), np.array([vx, vy], np.float64)))
     corners = []
     for i in range(4):
         p1, d1 = lines[i - 1]
@@ -283,7 +371,7 @@ def _refine_quad(quad: np.ndarray, points: np.ndarray) -> np.ndarray | None:
         s, _t = np.linalg.solve(m, p2 - p1)
         corners.append(p1 + s * d1)
     out = np.array(corners)
-    if np.max(np.linalg.norm(out - quad, axis=1)) > 0.05 * np.linalg.norm(np.ptp(quad, axis=0)):
+    if np.max(np.linalg.norm(out - quad, axis=1)) > 3.0 * _PROFILE_IN_PX:
         return None
     return out
 

@@ -67,11 +67,11 @@ def _cell_centres_mm(fmap: FieldMap, cells: np.ndarray) -> np.ndarray:
     return np.stack([(cells[:, 1] + 0.5) * fmap.cell_mm, (cells[:, 0] + 0.5) * fmap.cell_mm], 1)
 
 
-def test_corners_within_two_pixels_of_truth(case: tuple[str, FieldMap, AerialTruth]) -> None:
+def test_corners_within_a_pixel_of_truth(case: tuple[str, FieldMap, AerialTruth]) -> None:
     _name, fmap, truth = case
     assert fmap.corners_px is not None
     error = np.linalg.norm(fmap.corners_px - truth.corners_px, axis=1)
-    assert error.max() < 2.5, error
+    assert error.max() < 1.0, error
 
 
 def test_five_subfields_match_the_true_soil(case: tuple[str, FieldMap, AerialTruth]) -> None:
@@ -198,7 +198,7 @@ def test_other_field_size_cell_size_and_resolution() -> None:
     params = AerialParams(field_mm=(3000.0, 1200.0), cell_mm=60.0, mm_per_px=4.0)
     fmap = build_field_map(image, params)
     assert fmap.shape == (20, 50)
-    assert np.linalg.norm(fmap.corners_px - truth.corners_px, axis=1).max() < 2.5
+    assert np.linalg.norm(fmap.corners_px - truth.corners_px, axis=1).max() < 1.0
     assert len(fmap.subfields) == 5
     cells = np.argwhere(fmap.navigable)
     assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= 79.0
@@ -213,7 +213,7 @@ def test_grey_and_bgra_images_are_accepted() -> None:
         cv2.cvtColor(image, cv2.COLOR_BGR2BGRA),
     ):
         fmap = build_field_map(variant)
-        assert np.linalg.norm(fmap.corners_px - truth.corners_px, axis=1).max() < 2.5
+        assert np.linalg.norm(fmap.corners_px - truth.corners_px, axis=1).max() < 1.0
 
 
 def test_given_threshold_is_used() -> None:
@@ -231,7 +231,7 @@ def test_homography_maps_truth_corners_to_field_corners() -> None:
     import cv2
 
     mm = cv2.perspectiveTransform(truth.corners_px.reshape(-1, 1, 2), an.homography).reshape(-1, 2)
-    assert np.allclose(mm, [[0, 0], [2000, 0], [2000, 1600], [0, 1600]], atol=6.0)
+    assert np.allclose(mm, [[0, 0], [2000, 0], [2000, 1600], [0, 1600]], atol=3.0)
 
 
 @pytest.mark.parametrize(
