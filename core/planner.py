@@ -103,24 +103,31 @@ class _Padded:
 def _pad(grid: np.ndarray, connectivity: int) -> _Padded:
     rows, cols = grid.shape
     width = cols + 2
+    ndirs = 8 if connectivity == 8 else 4
     free = np.zeros((rows + 2, width), bool)
     free[1:-1, 1:-1] = grid
-    state = free.astype(np.uint8)
-    ndirs = 8 if connectivity == 8 else 4
+    state = free.view(np.uint8).copy()
     masks = np.ones(ndirs, np.uint8)
     if connectivity == 8:
-        inner = state.reshape(rows + 2, width)[1:-1, 1:-1]
-        # The diagonal step (dr, dc) into (r, c) comes from (r-dr, c-dc) and passes
-        # beside (r-dr, c) and (r, c-dc): both must be free.
-        vertical = {dr: free[1 - dr : rows + 1 - dr, 1:-1] & grid for dr in (-1, 1)}
-        oks = []
-        for k in range(4, 8):
-            dr, dc = _DIRS[k]
-            oks.append(vertical[dr] & free[1:-1, 1 - dc : cols + 1 - dc])
-            masks[k] = 1 << (k - 3)
-        # Shifts and ors rather than `where=`: branch-free on irregular grids.
-        for k, ok in zip(range(4, 8), oks, strict=True):
-            inner |= ok.view(np.uint8) << np.uint8(k - 3)
+        masks[4:] = 1 << np.arange(1, 5)
+        # In bands of rows so the temporaries stay in cache.
+        band = 256
+        ok = np.empty((band, cols), bool)
+        for r0 in range(0, rows, band):
+            r1 = min(rows, r0 + band)
+            inner = state[1 + r0 : 1 + r1, 1:-1]
+            t = ok[: r1 - r0]
+            for k in range(4, 8):
+                dr, dc = _DIRS[k]
+                # The diagonal step (dr, dc) into (r, c) comes from (r-dr, c-dc) and
+                # passes beside (r-dr, c) and (r, c-dc): both must be free, and (r, c).
+                side_a = free[1 + r0 - dr : 1 + r1 - dr, 1:-1]
+                side_b = free[1 + r0 : 1 + r1, 1 - dc : cols + 1 - dc]
+                np.logical_and(side_a, side_b, out=t)
+                t &= grid[r0:r1]
+                t8 = t.view(np.uint8)
+                np.left_shift(t8, k - 3, out=t8)
+                inner |= t8
     offsets = np.array([dr * width + dc for dr, dc in _DIRS[:ndirs]], np.intp)
     return _Padded(state.ravel(), width, offsets, masks)
 
@@ -413,20 +420,38 @@ def smooth_path(path: Sequence[Cell], navigable: np.ndarray) -> list[Cell]:
     return out
 
 
+def _segment_interior_cells(a: Cell, b: Cell) -> list[Cell]:
+    """The cells the open segment between two cell centres passes through, in order."""
+    (r0, c0), (r1, c1) = a, b
+    y0, x0, y1, x1 = r0 + 0.5, c0 + 0.5, r1 + 0.5, c1 + 0.5
+    ts = [0.0, 1.0]
+    if x1 != x0:
+        k = np.arange(math.ceil(min(x0, x1)), math.floor(max(x0, x1)) + 1)
+        ts.extend(((k - x0) / (x1 - x0)).tolist())
+    if y1 != y0:
+        k = np.arange(math.ceil(min(y0, y1)), math.floor(max(y0, y1)) + 1)
+        ts.extend(((k - y0) / (y1 - y0)).tolist())
+    t = np.unique(np.clip(ts, 0.0, 1.0))
+    mid = (t[:-1] + t[1:]) / 2 if len(t) > 1 else t
+    rows = np.floor(y0 + mid * (y1 - y0)).astype(int)
+    cols = np.floor(x0 + mid * (x1 - x0)).astype(int)
+    return list(zip(rows.tolist(), cols.tolist(), strict=True))
+
+
 def trace(waypoints: Sequence[Cell]) -> list[Cell]:
-    """Every cell the polyline through `waypoints` touches, in driving order (for drawing)."""
+    """The cells the polyline through `waypoints` passes through, in driving order (to draw it).
+
+    A thin line: consecutive cells are 8-neighbours. (Clearance is checked with the
+    thicker supercover of `line_cells`, not with this.)
+    """
     pts = [(int(r), int(c)) for r, c in waypoints]
     if len(pts) < 2:
         return pts
     out: list[Cell] = [pts[0]]
     for a, b in itertools.pairwise(pts):
-        cells = line_cells(a, b)
-        # Order along the segment by projection on its direction.
-        d = np.array([b[0] - a[0], b[1] - a[1]], float)
-        t = (cells - np.array(a)) @ d
-        for r, c in cells[np.argsort(t, kind="stable")].tolist():
-            if (r, c) != out[-1]:
-                out.append((r, c))
+        for cell in _segment_interior_cells(a, b):
+            if cell != out[-1]:
+                out.append(cell)
     return out
 
 

@@ -5,9 +5,14 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import sys
 
+from rich.console import Console
+
+from console.commands.field_map import add_aerial_options, params_from_args
+from console.maprender import render_map
 from console.output import print_json
-from core.aerial import AerialParams, build_field_map
+from core.aerial import AerialParams, analyse_field
 from core.errors import PlanError
 from core.grid import Cell, FieldMap
 from core.imageio import read_image
@@ -16,7 +21,6 @@ from core.planner import Plan, plan, trace
 
 _CELL = re.compile(r"^\s*(-?\d+)\s*,\s*(-?\d+)\s*$")
 _SUBFIELD = re.compile(r"^[sS](\d+)$")
-_SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*[xX]\s*(\d+(?:\.\d+)?)\s*$")
 
 
 def parse_cell(text: str) -> Cell:
@@ -48,16 +52,6 @@ def parse_to(text: str) -> Cell | str:
     return (int(m.group(1)), int(m.group(2)))
 
 
-def parse_size(text: str) -> tuple[float, float]:
-    """`WxH` in millimetres."""
-    m = _SIZE.match(text)
-    if not m or float(m.group(1)) <= 0 or float(m.group(2)) <= 0:
-        raise argparse.ArgumentTypeError(
-            f"expected WIDTHxHEIGHT in mm (e.g. 2000x1600), got {text!r}"
-        )
-    return (float(m.group(1)), float(m.group(2)))
-
-
 def positive_mm(text: str) -> float:
     try:
         value = float(text)
@@ -85,7 +79,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Find the field in an aerial image, plan the shortest route between two "
         "cells (or to a subfield's nearest viewpoint) and print the robot's commands.",
     )
-    p.add_argument("image", metavar="IMAGE", help="aerial photo of the taped field")
+    add_aerial_options(p)
     p.add_argument(
         "--from",
         dest="start",
@@ -123,38 +117,32 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="MM",
         help="split straight legs longer than this",
     )
-    defaults = AerialParams()
-    p.add_argument(
-        "--field-mm",
-        type=parse_size,
-        default=defaults.field_mm,
-        metavar="WxH",
-        help="field size inside the tape (default: 2000x1600)",
-    )
-    p.add_argument("--cell-mm", type=positive_mm, default=defaults.cell_mm, metavar="MM")
-    p.add_argument("--robot-mm", type=positive_mm, default=defaults.robot_mm, metavar="MM")
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(run=run)
 
 
-def _robot_start(fmap: FieldMap, params: AerialParams) -> tuple[Cell, float, str]:
+def _robot_start(
+    fmap: FieldMap, params: AerialParams, robot_source: str | None
+) -> tuple[Cell, float, str]:
+    """Where `--from robot` starts: the marker's (or configured dock's) pose, else the dock."""
     if fmap.robot is not None:
         cell = fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)
         if not fmap.in_bounds(cell):
-            raise PlanError(f"the robot marker is outside the field, at cell {list(cell)}")
-        return cell, fmap.robot.heading_deg, "marker"
+            raise PlanError(f"the robot is outside the field, at cell {list(cell)}")
+        return cell, fmap.robot.heading_deg, robot_source or "marker"
     if fmap.dock is not None:
         return (int(fmap.dock[0]), int(fmap.dock[1])), params.dock_heading_deg, "dock"
     raise PlanError("no robot marker in the image and no dock on the map: give --from R,C")
 
 
 def run(args: argparse.Namespace) -> int:
-    params = AerialParams(field_mm=args.field_mm, cell_mm=args.cell_mm, robot_mm=args.robot_mm)
-    fmap = build_field_map(read_image(args.image), params)
+    params = params_from_args(args)
+    analysis = analyse_field(read_image(args.image), params)
+    fmap = analysis.map
     source = "cell"
     heading = 0.0
     if args.start == "robot":
-        start, heading, source = _robot_start(fmap, params)
+        start, heading, source = _robot_start(fmap, params, analysis.robot_source)
     else:
         start = args.start
     if args.heading is not None:
@@ -218,6 +206,25 @@ def _describe(c: object) -> str:
     return f"forward {c.mm:.1f} mm"  # type: ignore[attr-defined]
 
 
+def plan_summary(result: Plan, start: Cell, heading: float, source: str) -> str:
+    """The lines under the render: where from and to, totals, then one line per command."""
+    where = {"marker": " (robot marker)", "dock": " (dock)"}.get(source, "")
+    goal = (
+        f"{result.subfield} viewpoint {list(result.goal)}" if result.subfield else list(result.goal)
+    )
+    lines = [f"from {list(start)}{where} heading {heading:.1f} deg to {goal}"]
+    if result.snapped_from is not None:
+        lines.append(
+            f"goal {list(result.snapped_from)} is not navigable: snapped to {list(result.goal)}"
+        )
+    lines.append(
+        f"{result.moves} moves, {result.length_mm:.0f} mm, {len(result.commands)} commands, "
+        f"final heading {result.final_heading_deg:.1f} deg"
+    )
+    lines.extend(f"{i:3d}. {_describe(c)}" for i, c in enumerate(result.commands, 1))
+    return "\n".join(lines)
+
+
 def _print_text(
     result: Plan,
     fmap: FieldMap,
@@ -226,25 +233,10 @@ def _print_text(
     source: str,
     args: argparse.Namespace,
 ) -> None:
-    from rich.console import Console
-
-    from console.maprender import render_map
-
-    console = Console(highlight=False, soft_wrap=True)
     drawn = trace(result.path) if args.smooth else list(result.path)
-    console.print(render_map(fmap, path=drawn, robot=fmap.robot))
-    where = {"marker": " (robot marker)", "dock": " (dock)", "cell": ""}[source]
-    goal = (
-        f"{result.subfield} viewpoint {list(result.goal)}" if result.subfield else list(result.goal)
-    )
-    console.print(f"from {list(start)}{where} heading {heading:.1f} deg to {goal}")
-    if result.snapped_from is not None:
-        console.print(
-            f"goal {list(result.snapped_from)} is not reachable: snapped to {list(result.goal)}"
-        )
-    console.print(
-        f"{result.moves} moves, {result.length_mm:.0f} mm, "
-        f"{len(result.commands)} commands, final heading {result.final_heading_deg:.1f} deg"
-    )
-    for i, c in enumerate(result.commands, 1):
-        console.print(f"{i:3d}. {_describe(c)}")
+    text = render_map(fmap, path=drawn)
+    if sys.stdout.isatty():
+        Console(highlight=False).print(text)
+    else:
+        sys.stdout.write(text.plain + "\n")
+    sys.stdout.write(plan_summary(result, start, heading, source) + "\n")

@@ -250,3 +250,35 @@ def test_unreachable_goal(photos) -> None:
 def test_bad_input_is_one_line_status_2(photos, args, expected) -> None:
     resolved = [str(photos[a[1:]][0]) if a.startswith("@") else a for a in args]
     assert expected in one_line_error(*resolved)
+
+
+def test_text_output_draws_the_path_and_lists_commands(photos) -> None:
+    photo, _ = photos["robot"]
+    doc = plan_json(str(photo), "--to", "S4")
+    out = run_cli("plan", str(photo), "--to", "S4")
+    assert out.returncode == 0, out.stderr
+    fmap = the_map(photo)
+    rows, cols = fmap.shape
+    lines = out.stdout.splitlines()
+    grid = lines[:rows]
+    assert all(len(line) == cols for line in grid)
+    robot_cell = tuple(doc["from"])
+    for r, c in doc["path"]:
+        assert grid[r][c] == ("R" if (r, c) == robot_cell else "*")
+    # Nothing else is marked as path.
+    assert sum(line.count("*") for line in grid) == len(doc["path"]) - 1
+    numbered = [line for line in lines[rows:] if line.strip()[:1].isdigit() and ". " in line]
+    assert len(numbered) == len(doc["commands"])
+    for line, c in zip(numbered, doc["commands"], strict=True):
+        assert line.split(". ", 1)[1].startswith(c["op"])
+    assert f"{doc['moves']} moves" in out.stdout
+
+
+def test_configured_dock_is_the_start_without_marker(photos) -> None:
+    photo, _ = photos["dock"]
+    fmap = the_map(photo, dock_mm=(1000.0, 1450.0))
+    doc = plan_json(str(photo), "--dock", "1000,1450", "--to", "S1")
+    assert doc["from_source"] == "dock"
+    assert tuple(doc["from"]) == fmap.cell_at_mm(1000.0, 1450.0)
+    assert doc["start_heading_deg"] == 90.0
+    check_document(doc, fmap)
