@@ -1,16 +1,118 @@
-"""`fieldwatch serve`: headless engine with a control socket (not built yet)."""
+"""`fieldwatch serve`: the engine with no terminal, steered over a Unix control socket."""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import socket
+import sys
+from pathlib import Path
 
-from core.errors import FieldwatchError
+from core.config import load_config
+from core.errors import InputError
+
+log = logging.getLogger("fieldwatch.serve")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("serve", help="headless engine with a control socket")
+    p = sub.add_parser(
+        "serve",
+        help="headless engine with a control socket",
+        description=(
+            "Run the engine headless: logs go to stderr, clients (fieldwatch console --attach, "
+            "scripts) connect to the Unix socket, created with mode 0660. Without --config: "
+            "the built-in simulated field. SIGTERM or SIGINT stops the robot, then exits."
+        ),
+    )
+    p.add_argument("--config", type=Path, metavar="F", help="configuration file (TOML)")
+    p.add_argument(
+        "--socket",
+        metavar="PATH",
+        help="control socket (default: [service] socket, else $XDG_RUNTIME_DIR/fieldwatch.sock)",
+    )
+    p.add_argument("--data-dir", metavar="D", help="where history is kept (default: XDG data dir)")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="N",
+        help="run simulated devices N times faster than real time (default 1)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="simulated field's random seed")
+    p.add_argument(
+        "--log-level",
+        default="info",
+        choices=("debug", "info", "warning", "error"),
+        help="stderr log level (default info)",
+    )
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise FieldwatchError("`fieldwatch serve` is not built yet")
+    if not args.speed > 0:
+        raise InputError(f"--speed {args.speed:g}: expected a positive number")
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=getattr(logging, args.log_level.upper()),
+        # journald stamps each line itself; a terminal user still sees which part spoke.
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    config = load_config(args.config) if args.config is not None else None
+    from console.service import default_socket_path
+
+    if args.socket:
+        path = Path(args.socket)
+    elif config is not None and config.service.socket is not None:
+        path = config.service.socket
+    else:
+        path = default_socket_path()
+    return asyncio.run(_serve(args, config, path))
+
+
+async def _serve(args: argparse.Namespace, config, path: Path) -> int:  # type: ignore[no-untyped-def]
+    from console.compose import build_from_config, build_simulated
+    from console.service import Service
+
+    if config is None:
+        log.info("no configuration: running on the simulated field at speed %g", args.speed)
+        system = build_simulated(args.speed, args.data_dir, seed=args.seed)
+    else:
+        system = build_from_config(config, data_dir=args.data_dir, speed=args.speed)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    service = Service(system.engine, path)
+    try:
+        await system.start()
+        await service.start()
+        if system.data_dir is not None:
+            log.info("history in %s", system.data_dir)
+        _notify("READY=1")
+        log.info("ready; control socket %s", path)
+        await stop.wait()
+        log.info("stopping: robot first")
+        _notify("STOPPING=1")
+    finally:
+        # The engine stops the robot before anything else; then the socket goes away.
+        await system.close()
+        await service.stop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(sig)
+    log.info("stopped")
+    return 0
+
+
+def _notify(state: str) -> None:
+    """Tell systemd (Type=notify) how we are, when it asked (sd_notify's protocol)."""
+    addr = os.environ.get("NOTIFY_SOCKET")
+    if not addr:
+        return
+    if addr.startswith("@"):
+        addr = "\0" + addr[1:]
+    with contextlib.suppress(OSError), socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+        s.sendto(state.encode(), addr)
