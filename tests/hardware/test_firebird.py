@@ -396,7 +396,7 @@ def test_no_echo_means_stop_one_retry_then_link_fault(protocol, sequence):
 
 def test_lost_bytes_never_leave_the_robot_driving_unannounced():
     """With half the bytes lost, every move either ends with the robot stopped or raises."""
-    with rig("keypad", spec=spec_for("keypad", ack_timeout_s=1.5), seed=3) as (twin, driver, _):
+    with rig("keypad", spec=spec_for("keypad", ack_timeout_s=0.6), seed=3) as (twin, driver, _):
         twin.faults.drop_bytes = 0.5
         outcomes = {"ok": 0, "fault": 0}
         for i in range(6):
