@@ -17,6 +17,7 @@ import tempfile
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,9 @@ _TRACK_MM_PER_DEG = 5.338 / 4.09
 
 _MAX_LINE = 64
 """The position firmware's line buffer: longer lines are answered `ERR syntax`."""
+
+_MAX_EVENTS = 10_000
+"""How many recent firmware events `events()` keeps."""
 
 _MAX_MM = 10_000.0
 _MAX_DEG = 3_600.0
@@ -106,7 +110,8 @@ class FirebirdTwin:
         self._motion: _Motion | None = None
         self._buzzer = False
         self._buzz_until = 0.0  # position protocol: BUZZ <ms> sounds until this sim time
-        self._events: list[TwinEvent] = []
+        # Bounded: a simulator running for days must not grow without end.
+        self._events: deque[TwinEvent] = deque(maxlen=_MAX_EVENTS)
         self._rxbuf = bytearray()
         self._sim = 0.0
         self._last_wall = time.monotonic()
@@ -236,7 +241,7 @@ class FirebirdTwin:
             return self._sim
 
     def events(self) -> list[TwinEvent]:
-        """What the firmware did so far, oldest first."""
+        """What the firmware did (the last 10 000 events), oldest first."""
         with self._lock:
             return list(self._events)
 
