@@ -235,10 +235,24 @@ class _Mission:
     quick: bool = False
     leg: int = 0
     legs: int = 0
-    path: tuple[Cell, ...] = ()
+    leg_paths: list[tuple[Cell, ...]] = field(default_factory=list)
+    """The planned path of every leg of the trip, replaced when a leg is replanned."""
     viewpoints: tuple[Cell, ...] = ()
     driven: list[Cell] = field(default_factory=list)
     done_subfields: set[str] = field(default_factory=set)
+
+    @property
+    def path(self) -> tuple[Cell, ...]:
+        """The whole trip's route as planned now."""
+        out: list[Cell] = []
+        for leg in self.leg_paths:
+            out.extend(leg[1:] if out and leg and leg[0] == out[-1] else leg)
+        return tuple(out)
+
+    @property
+    def leg_path(self) -> tuple[Cell, ...]:
+        i = self.leg - 1
+        return self.leg_paths[i] if 0 <= i < len(self.leg_paths) else ()
 
 
 class _Stopped(Exception):
@@ -457,7 +471,14 @@ class Engine:
         active = None
         if m is not None:
             active = ActiveMission(
-                m.id, tuple(m.subfields), m.leg, m.legs, m.path, tuple(m.driven), m.viewpoints
+                m.id,
+                tuple(m.subfields),
+                m.leg,
+                m.legs,
+                m.path,
+                tuple(m.driven),
+                m.viewpoints,
+                m.leg_path,
             )
         shown = [*self._finished, *([] if m is None else [m.id]), *self._queue]
         return EngineState(
@@ -981,7 +1002,8 @@ class Engine:
             return
         preview = self._preview(fmap, trip, grid)
         m.legs = len(trip.stops)
-        m.path = tuple(c for _, leg in preview for c in leg.path)
+        m.leg_paths = [leg.path for _, leg in preview]
+        m.leg_paths += [()] * (len(trip.stops) - len(m.leg_paths))
         m.viewpoints = tuple(s.cell for s in trip.stops if s.subfield is not None)
         m.driven = [self._cell()]
         self._publish(
@@ -1137,6 +1159,8 @@ class Engine:
                     leg = self._plan(fmap, self._pose, stop, grid)
                 except PlanError:
                     return False
+            if 0 < m.leg <= len(m.leg_paths):
+                m.leg_paths[m.leg - 1] = leg.path
             planned = None
             outcome = await self._execute(m, leg, seq)
             if outcome is None:
@@ -1184,10 +1208,11 @@ class Engine:
                     m.id,
                     "leg",
                     tuple(m.subfields),
-                    leg.path,
+                    m.path,
                     m.leg,
                     m.legs,
                     cmd,
+                    leg_path=leg.path,
                 ),
                 stored=False,
             )

@@ -116,6 +116,8 @@ class MissionEvent:
     command: Command | None = None
     reason: str | None = None
     viewpoints: tuple[Cell, ...] = ()
+    leg_path: tuple[Cell, ...] = ()
+    """`path` is the whole trip's route as planned now; this is the current leg's part."""
 
     def to_message(self) -> Message:
         return _event(
@@ -130,6 +132,7 @@ class MissionEvent:
             command=command_message(self.command),
             reason=self.reason,
             viewpoints=cells_message(self.viewpoints),
+            leg_path=cells_message(self.leg_path),
         )
 
 
@@ -302,6 +305,7 @@ class ActiveMission:
     path: tuple[Cell, ...]
     driven: tuple[Cell, ...]
     viewpoints: tuple[Cell, ...]
+    leg_path: tuple[Cell, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -381,6 +385,7 @@ def snapshot_message(state: EngineState) -> Message:
             "path": cells_message(m.path),
             "driven": cells_message(m.driven),
             "viewpoints": cells_message(m.viewpoints),
+            "leg_path": cells_message(m.leg_path),
         },
         "leg": None if m is None else m.leg,
         "command": command_message(r.command),

@@ -140,6 +140,11 @@ async def test_dry_reading_dispatches_inspects_confirms_and_docks(tmp_path: Path
     states = [e["state"] for e in rig.kinds("mission", id=mission_id)]
     assert states[0] == "queued" and states[1] == "started" and states[-1] == "finished"
     assert "leg" in states
+    # Leg events carry the whole trip (dock to dock) and the part being driven now.
+    for e in rig.kinds("mission", id=mission_id, state="leg"):
+        assert e["path"][0] == list(DOCK) and e["path"][-1] == list(DOCK)
+        leg = e["leg_path"]
+        assert leg and all(c in e["path"] for c in leg)
     # The robot never left the path.
     visited = cells_visited(rig.robot.trace, rig.fmap)
     assert all(rig.fmap.navigable[c] for c in visited)
