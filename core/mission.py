@@ -352,3 +352,34 @@ def stops_by_subfield(trip: Trip) -> Mapping[str, tuple[Stop, ...]]:
         if s.subfield is not None:
             out.setdefault(s.subfield, []).append(s)
     return {k: tuple(v) for k, v in out.items()}
+
+
+# ZigBee's largest unfragmented payload (NP on an XBee S2C without encryption).
+MAX_REPORT_BYTES = 84
+
+
+def report_payload(result: InspectionResult) -> bytes:
+    """The verdict as one short ASCII line for a radio transmit request (the paper's report).
+
+    `FW1 <mission> <subfield> <verdict> <mean> <min> <max> <sensor>`, numbers in VWC % with one
+    decimal, `-` where there is none; e.g. `FW1 3 S2 confirmed 14.2 12.0 16.1 15.3`. At most
+    84 bytes (a long subfield id is cut), so it fits one ZigBee frame.
+    """
+
+    def num(v: float | None) -> str:
+        return "-" if v is None else f"{v:.1f}"
+
+    tail = " ".join(
+        (
+            result.verdict,
+            num(result.mean_vwc_pct),
+            num(result.min_vwc_pct),
+            num(result.max_vwc_pct),
+            num(result.sensor_vwc_pct),
+        )
+    )
+    head = f"FW1 {result.mission} "
+    room = MAX_REPORT_BYTES - len(head) - len(tail) - 1
+    sid = "".join(ch if ch.isprintable() and ch != " " else "_" for ch in result.subfield)
+    text = f"{head}{sid.encode('ascii', 'replace').decode()[: max(1, room)]} {tail}"
+    return text.encode("ascii", "replace")[:MAX_REPORT_BYTES]

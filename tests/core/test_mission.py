@@ -239,3 +239,25 @@ def test_verdicts() -> None:
         1, "S1", dry, threshold_pct=20.0, sensor_vwc_pct=None, time_s=1, cut_short="low battery"
     )
     assert r.verdict == "incomplete" and r.reason == "low battery"
+
+
+def test_report_payload_is_one_short_parseable_line() -> None:
+    from core.mission import MAX_REPORT_BYTES, report_payload
+
+    r = judge(
+        3,
+        "S2",
+        [_vv((1, 1), 12.0), _vv((1, 2), 16.1), _vv((1, 3), 14.5)],
+        threshold_pct=20.0,
+        sensor_vwc_pct=15.3,
+        time_s=1,
+    )
+    assert report_payload(r) == b"FW1 3 S2 confirmed 14.2 12.0 16.1 15.3"
+    empty = judge(4, "S5", [], threshold_pct=20.0, sensor_vwc_pct=None, time_s=1)
+    assert report_payload(empty) == b"FW1 4 S5 incomplete - - - -"
+    long_id = judge(
+        5, "Ä" * 200, [_vv((1, 1), 30.0)], threshold_pct=20.0, sensor_vwc_pct=1.0, time_s=1
+    )
+    payload = report_payload(long_id)
+    assert len(payload) <= MAX_REPORT_BYTES and payload.isascii()
+    assert payload.split()[-5:] == [b"false-alarm", b"30.0", b"30.0", b"30.0", b"1.0"]
