@@ -15,14 +15,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from core.aerial import build_field_map
-from core.clock import ScaledClock
+from core.clock import Clock, ScaledClock
 from core.config import Config
 from core.grid import FieldMap, Pose
 from core.sensors import SensorSpec
@@ -91,7 +90,7 @@ class SimWorld:
         seed: int = 0,
         *,
         config: Config | None = None,
-        clock: ScaledClock | None = None,
+        clock: Clock | None = None,
         sample_interval_s: float = 10.0,
         initial_vwc_pct: float = 32.0,
         dry_pct_per_h: float = 0.4,
@@ -105,9 +104,10 @@ class SimWorld:
         slip: float = 0.0,
     ) -> None:
         self.config = config or Config.simulated()
-        self.clock = clock or ScaledClock(speed)
+        self.clock: Clock = clock or ScaledClock(speed)
         """The world's time; give the engine the same clock."""
-        self.speed = self.clock.speed
+        self.speed = float(getattr(self.clock, "speed", speed))
+        """How many times faster than real time the twins run."""
         self.seed = seed
         self.sample_interval_s = sample_interval_s
         self.sensor_noise_pct = sensor_noise_pct
@@ -132,6 +132,8 @@ class SimWorld:
         for sub in fmap.subfields:
             x, y = fmap.cell_center_mm((round(sub.centroid[0]), round(sub.centroid[1])))
             self._label_of[sub.id] = self._label_at(x, y)
+        if sorted(self._label_of.values()) != list(range(1, len(truth.subfield_ids) + 1)):
+            raise RuntimeError(f"the aerial pipeline did not find the field's subfields: {fmap}")
         self.sensor_mm: dict[str, tuple[float, float]] = {}
         """Where each subfield's sensor is buried (field mm): its region's centroid."""
         for sid, label in self._label_of.items():
@@ -187,10 +189,13 @@ class SimWorld:
         self.robot_camera = FunctionCamera(self.render_robot_view, "simulated robot camera")
         self.aerial_camera = FunctionCamera(self.render_aerial_view, "simulated aerial camera")
         self._started = False
+        self._stopped = False
 
     # -- life cycle ------------------------------------------------------------------------
 
     def start(self) -> SimWorld:
+        if self._stopped:
+            raise RuntimeError("a stopped SimWorld cannot be started again")
         if not self._started:
             self._started = True
             self.xbee.start()
@@ -198,10 +203,13 @@ class SimWorld:
         return self
 
     def stop(self) -> None:
-        if self._started:
-            self._started = False
-            self.xbee.stop()
-            self.firebird.stop()
+        """Unplug the twins (the robot twin holds a pty from the start: always released)."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self._started = False
+        self.xbee.stop()
+        self.firebird.stop()
 
     def __enter__(self) -> SimWorld:
         return self.start()
@@ -325,7 +333,7 @@ class SimWorld:
             self._patches.clear()
 
     def dry_spot_at_sensor(
-        self, subfield: str, delta_pct: float = -20.0, radius_mm: float = 120.0
+        self, subfield: str, delta_pct: float = -20.0, radius_mm: float = 60.0
     ) -> Patch:
         """A dry spot right where the sensor is: it reads dry while its subfield is not."""
         x, y = self.sensor_mm[subfield]
@@ -373,7 +381,7 @@ class SimWorld:
         """
         pose = pose or self.firebird.true_pose
         h = math.radians(pose.heading_deg)
-        for d in np.arange(100.0, 401.0, 20.0):
+        for d in np.arange(100.0, 401.0, 20.0).tolist():
             x = pose.x_mm + d * math.cos(h)
             y = pose.y_mm - d * math.sin(h)
             if self._label_at(x, y) > 0:
@@ -413,9 +421,6 @@ class SimWorld:
             seed = self.seed + self._frames
         scene = dataclasses.replace(self._scene, robot=self.firebird.true_pose, seed=seed)
         return render_aerial(scene)[0]
-
-    def sensor_positions(self) -> Sequence[tuple[str, float, float]]:
-        return [(sid, x, y) for sid, (x, y) in self.sensor_mm.items()]
 
 
 def _is_addr64(node: str) -> bool:

@@ -1,0 +1,248 @@
+"""The simulated study field: its map against the scene's truth, its moisture, and every device
+through the project's real drivers over the world's pseudo-terminals."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from core.aerial import build_field_map
+from core.calibration import default_profile
+from core.clock import ManualClock
+from core.config import Config
+from core.grid import Pose
+from core.moisture import estimate
+from core.motion import Forward, Rotate
+from core.sensors import convert
+from hardware.firebird import FirebirdDriver
+from hardware.sensor_feed import XBeeSensorFeed
+from hardware.serialport import SerialLink
+from hardware.sim.world import RASTER_MM, Patch, SimWorld, pin_volts_for_vwc
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture(scope="module")
+def still_world() -> Iterator[SimWorld]:
+    """A world on virtual time that is never started: geometry and moisture only."""
+    world = SimWorld(clock=ManualClock(), seed=3, initial_vwc_pct=30.0, dry_pct_per_h=1.0)
+    yield world
+    world.stop()
+
+
+# -- the field ---------------------------------------------------------------------------------
+
+
+def test_map_matches_the_paper_field(still_world: SimWorld) -> None:
+    fmap = still_world.field_map
+    truth = still_world.truth
+    assert fmap.field_mm == (2000.0, 1600.0)
+    assert [s.id for s in fmap.subfields] == ["S1", "S2", "S3", "S4", "S5"]
+    # Every navigable cell centre lies on the true path (the pipeline never invents path).
+    centres = np.array([fmap.cell_center_mm(tuple(c)) for c in np.argwhere(fmap.navigable)])
+    assert truth.centre_line_distance_mm(centres).max() < truth.path_mm / 2
+    # The dock is on the path, and the robot starts there.
+    assert fmap.dock is not None and fmap.navigable[fmap.dock]
+    dx, dy = fmap.cell_center_mm(fmap.dock)
+    assert math.hypot(dx - 1000.0, dy - 1450.0) < fmap.cell_mm
+    # One sensor per subfield, buried in that subfield's own soil (by the scene's truth).
+    labels = truth.soil_labels(RASTER_MM)
+    order = dict(zip(truth.subfield_ids, range(1, 6), strict=True))
+    for sid, (x, y) in still_world.sensor_mm.items():
+        assert labels[int(y // RASTER_MM), int(x // RASTER_MM)] == order[sid]
+        r, c = fmap.sensors[sid]
+        assert fmap.soil is not None and fmap.soil[r, c] == order[sid]
+
+
+def test_blocked_where_the_map_says_soil(still_world: SimWorld) -> None:
+    fmap = still_world.field_map
+    assert fmap.soil is not None
+    for r, c in np.argwhere(fmap.navigable):
+        assert not still_world.blocked(*fmap.cell_center_mm((int(r), int(c))))
+    for r, c in np.argwhere(fmap.soil > 0)[::7]:
+        assert still_world.blocked(*fmap.cell_center_mm((int(r), int(c))))
+    assert still_world.blocked(-10.0, 800.0) and still_world.blocked(1000.0, 1610.0)
+
+
+# -- moisture ----------------------------------------------------------------------------------
+
+
+def test_moisture_varies_smoothly_inside_each_subfield(still_world: SimWorld) -> None:
+    raster = still_world.moisture_raster()
+    labels = still_world.truth.soil_labels(RASTER_MM)
+    for k, sid in enumerate(still_world.subfields, start=1):
+        inside = labels == k
+        values = raster[inside]
+        # The level is the subfield's mean; the variation around it is real but bounded.
+        assert values.mean() == pytest.approx(still_world.level(sid), abs=0.05)
+        assert 1.5 < values.std() < 5.0
+    # Smooth: neighbouring 10 mm pixels of the same subfield differ by far less than the spread.
+    same = (labels[:, 1:] == labels[:, :-1]) & (labels[:, 1:] > 0)
+    steps = np.abs(np.diff(raster, axis=1))[same]
+    assert np.percentile(steps, 99) < 0.5
+    # The sensor sees its own spot, which is not its subfield's mean: one sensor can mislead.
+    off = [abs(still_world.sensor_vwc(s) - still_world.level(s)) for s in still_world.subfields]
+    assert max(off) > 0.5
+    assert still_world.moisture_at(1000.0, 1450.0) is None  # the dock is on the path
+
+
+def test_drying_rain_irrigation_and_set() -> None:
+    clock = ManualClock()
+    world = SimWorld(clock=clock, initial_vwc_pct=30.0, dry_pct_per_h=2.0, floor_pct=5.0)
+    clock.advance(3 * 3600)
+    assert world.level("S1") == pytest.approx(24.0)
+    assert world.subfield_mean("S1") == pytest.approx(24.0, abs=0.05)
+    world.rain(5.0)
+    assert [world.level(s) for s in world.subfields] == pytest.approx([29.0] * 5)
+    world.irrigate("S2", 10.0)
+    assert world.level("S2") == pytest.approx(39.0)
+    world.set_moisture("S3", 12.0)
+    world.set_drying(0.0, "S3")
+    clock.advance(24 * 3600)
+    assert world.level("S3") == pytest.approx(12.0)
+    assert world.level("S1") == pytest.approx(5.0)  # dried down to the floor, no lower
+    with pytest.raises(KeyError):
+        world.set_moisture("S9", 10.0)
+
+
+def test_dry_spot_makes_the_sensor_read_dry_while_the_subfield_is_wet() -> None:
+    world = SimWorld(clock=ManualClock(), initial_vwc_pct=34.0, dry_pct_per_h=0.0)
+    before = world.subfield_mean("S4")
+    world.dry_spot_at_sensor("S4", delta_pct=-20.0, radius_mm=60.0)
+    assert world.sensor_vwc("S4") < 20.0
+    assert world.subfield_mean("S4") > before - 2.5
+    world.clear_patches()
+    world.add_patch(Patch(*world.sensor_mm["S4"], 100.0, +10.0))
+    assert world.sensor_vwc("S4") > 34.0
+
+
+def test_pin_volts_invert_the_sensor_conversion() -> None:
+    spec = Config.simulated().sensors[0]
+    for vwc in (0.0, 12.5, 20.0, 37.0, 50.0):
+        pin = pin_volts_for_vwc(vwc, spec)
+        # The spec's two-point line, written out: dry_v at 0 %, wet_v at wet_pct.
+        sensor_v = spec.dry_v + (spec.wet_v - spec.dry_v) * vwc / spec.wet_pct
+        assert pin == pytest.approx(sensor_v / spec.divider)
+
+
+# -- devices over the ptys ---------------------------------------------------------------------
+
+
+def _samples(feed: XBeeSensorFeed, n: int, timeout_s: float = 10.0) -> list:
+    out, end = [], time.monotonic() + timeout_s
+    while len(out) < n and time.monotonic() < end:
+        s = feed.get(timeout_s=0.5)
+        if s is not None:
+            out.append(s)
+    return out
+
+
+def test_sensors_sample_the_field_at_their_positions() -> None:
+    config = Config.simulated()
+    specs = {s.node: s for s in config.sensors}
+    with SimWorld(speed=20.0, sample_interval_s=2.0, sensor_noise_pct=0.0, seed=1) as world:
+        world.set_moisture("S2", 15.0)
+        world.fail_sensor("S5")
+        feed = XBeeSensorFeed(world.xbee_port, "api1", clock=time.monotonic).start()
+        try:
+            got = _samples(feed, 15)
+        finally:
+            feed.close()
+    assert len(got) == 15
+    seen = {}
+    for s in got:
+        spec = specs[s.node]
+        seen[spec.subfield] = convert(s, spec)
+    assert set(seen) == {"S1", "S2", "S3", "S4", "S5"}
+    for sid, reading in seen.items():
+        if sid == "S5":
+            assert reading.state == "fault" and reading.vwc_pct is None
+            continue
+        # 10-bit counts of 1.2 V behind a 5/1.2 divider: ~0.1 VWC point per count.
+        assert reading.vwc_pct == pytest.approx(world.sensor_vwc(sid), abs=0.25)
+    assert seen["S2"].vwc_pct is not None and seen["S2"].vwc_pct < 20.0
+
+
+def _driver(world: SimWorld) -> FirebirdDriver:
+    spec = world.config.robot.spec
+    link = SerialLink(world.robot_port, spec.baudrate, timeout_s=0.05)
+    return FirebirdDriver(
+        link,
+        spec,
+        clock=world.clock.now,
+        start_pose=world.dock_pose,
+        time_scale=world.speed,
+    )
+
+
+def test_robot_drives_the_path_and_stalls_at_the_soil() -> None:
+    with SimWorld(speed=10.0) as world:
+        driver = _driver(world)
+        try:
+            # From the dock, facing up the field: straight ahead is the central subfield.
+            out = driver.move(Forward(400.0))
+            stop_at = world.firebird.true_pose
+            # Back onto the path and round the bottom vertex towards the right: free path.
+            back = driver.move(Forward(-(1450.0 - stop_at.y_mm)))
+            turn = driver.move(Rotate(-90.0 + 26.57))
+            run = driver.move(Forward(150.0))
+        finally:
+            driver.close()
+    assert not out.completed and out.done < 400.0
+    fmap = world.field_map
+    assert fmap.soil is not None
+    r, c = fmap.cell_at_mm(stop_at.x_mm, stop_at.y_mm)
+    assert fmap.soil[r, c] == 0
+    ahead = fmap.cell_at_mm(stop_at.x_mm, stop_at.y_mm - fmap.cell_mm / 2)
+    assert fmap.soil[ahead] > 0  # it stopped because the soil began, not before
+    assert back.completed and turn.completed and run.completed
+
+
+def test_robot_camera_sees_the_local_moisture() -> None:
+    world = SimWorld(clock=ManualClock(), initial_vwc_pct=30.0, dry_pct_per_h=0.0, seed=2)
+    profile = default_profile()
+    fmap = world.field_map
+    s3 = fmap.subfield("S3")
+    # A viewpoint of S3 with the robot facing the soil, at two moisture levels.
+    vp = s3.viewpoints[len(s3.viewpoints) // 2]
+    x, y = fmap.cell_center_mm(vp)
+    sr, sc = np.asarray(s3.cells).mean(axis=0)
+    heading = math.degrees(math.atan2(-(sr - vp[0]), sc - vp[1]))
+    pose = Pose(x, y, heading)
+    world.firebird._pose = pose  # the twin is not running: place it by hand
+    for level in (12.0, 36.0):
+        world.set_moisture("S3", level)
+        truth = world.view_vwc(pose)
+        assert truth is not None
+        est = estimate(world.robot_camera.grab(1.0), profile)
+        assert est.vwc_pct == pytest.approx(truth, abs=2.5)
+    # Facing along the path, away from any soil: the frame shows no soil to measure.
+    world.firebird._pose = Pose(1000.0, 1450.0, -90.0)
+    assert world.view_vwc() is None
+    assert estimate(world.robot_camera.grab(1.0), profile).vwc_pct is None
+
+
+def test_aerial_camera_shows_the_robot_where_it_really_is() -> None:
+    world = SimWorld(clock=ManualClock(), seed=4)
+    params = world.config.field.params
+    for pose in (Pose(1000.0, 1450.0, 90.0), Pose(560.0, 1030.0, 145.0)):
+        world.firebird._pose = pose
+        seen = build_field_map(world.aerial_camera.grab(1.0), params).robot
+        assert seen is not None
+        assert math.hypot(seen.x_mm - pose.x_mm, seen.y_mm - pose.y_mm) < 15.0
+        assert abs((seen.heading_deg - pose.heading_deg + 180) % 360 - 180) < 4.0
+
+
+async def test_world_runs_on_the_shared_scaled_clock() -> None:
+    with SimWorld(speed=40.0) as world:
+        t0, s0 = world.clock.now(), world.firebird.sim_s
+        await asyncio.sleep(0.25)
+        dt_world = world.clock.now() - t0
+        dt_twin = world.firebird.sim_s - s0
+    assert dt_world == pytest.approx(10.0, rel=0.5)
+    assert dt_twin == pytest.approx(dt_world, rel=0.2)
