@@ -76,6 +76,7 @@ class FrameDecoder:
         self.bad_frames = 0
         """Frames discarded for a bad checksum, an impossible length or a cut-short body."""
         self._buf = bytearray()
+        self._min_len = 0
 
     @property
     def pending(self) -> int:
@@ -86,11 +87,17 @@ class FrameDecoder:
         """Forget buffered bytes (after the port was reopened); counters are kept."""
         self.dropped_bytes += len(self._buf)
         self._buf.clear()
+        self._min_len = 0
 
     def feed(self, chunk: bytes) -> list[bytes]:
         """Add received bytes; returns the complete, checksum-verified frames' data in order."""
         buf = self._buf
         buf += chunk
+        if len(buf) < self._min_len and not (self.escaped and START in chunk):
+            # Still short of the frame being waited for (and, in mode 2, no start byte
+            # that could cut it): nothing can be decided yet.
+            return []
+        self._min_len = 0
         out: list[bytes] = []
         pos = self._decode_escaped(buf, out) if self.escaped else self._decode_plain(buf, out)
         if pos:
@@ -119,6 +126,7 @@ class FrameDecoder:
                 continue
             stop = s + 3 + n
             if stop >= end:
+                self._min_len = n + 4
                 return pos
             data = bytes(buf[s + 3 : stop])
             if (sum(data) + buf[stop]) & 0xFF == 0xFF:
@@ -142,6 +150,15 @@ class FrameDecoder:
             self.dropped_bytes += s - pos
             pos = s
             nxt = buf.find(START, s + 1)
+            if nxt >= 0:
+                # Usual case: one good frame spans exactly up to the next start byte.
+                u = _unescape_span(bytes(buf[s + 1 : nxt]))
+                if u is not None and len(u) >= 3 and len(u) == ((u[0] << 8) | u[1]) + 3:
+                    n = len(u) - 3
+                    if 0 < n <= max_length and sum(u, -u[0] - u[1]) & 0xFF == 0xFF:
+                        out.append(u[2 : 2 + n])
+                        pos = nxt
+                        continue
             limit = end if nxt < 0 else nxt
             header, i = _unescape(buf, s + 1, limit, 2)
             if len(header) < 2:
@@ -158,6 +175,7 @@ class FrameDecoder:
             body, i = _unescape(buf, i, limit, n + 1)
             if len(body) < n + 1:
                 if nxt < 0:
+                    self._min_len = n + 4
                     return pos
                 self._bad(nxt - s)
                 pos = nxt
@@ -172,6 +190,17 @@ class FrameDecoder:
     def _bad(self, dropped: int) -> None:
         self.bad_frames += 1
         self.dropped_bytes += dropped
+
+
+def _unescape_span(raw: bytes) -> bytes | None:
+    """A whole span unescaped at once; None for spans only the careful path may judge
+    (an escape right after an escape, or a dangling one at the end)."""
+    if ESCAPE not in raw:
+        return raw
+    parts = raw.split(b"\x7d")
+    if not all(parts[1:]):
+        return None
+    return parts[0] + b"".join(bytes((p[0] ^ 0x20,)) + p[1:] for p in parts[1:])
 
 
 def _unescape(buf: bytearray, i: int, limit: int, count: int) -> tuple[bytes, int]:

@@ -106,5 +106,6 @@ def test_decoder_vs_digi_xbee(escaped: bool) -> None:
         f"  ratio decoder / digi-xbee                : {ours / digi:>12.1f} x"
     )
     assert ours >= TARGET_FPS
-    assert ours_small >= TARGET_FPS / 2
+    # Ratios to the reference measured in the same run hold on a busy machine too.
+    assert ours_small > digi
     assert ours_parse > digi  # decoding and parsing still beats digi-xbee's parsing alone

@@ -145,3 +145,29 @@ def test_any_bytes_never_raise_and_splitting_never_matters(
         # Only checksum-verified frames come out: re-encoding must reproduce the bytes.
         assert encode_frame(frame, escaped=escaped) in noise
     assert one.dropped_bytes + one.pending <= len(noise)
+
+
+@st.composite
+def messy(draw: st.DrawFn, escaped: bool) -> bytes:
+    """Valid frames, frames cut anywhere and arbitrary bytes (0x7E included), interleaved."""
+    out = bytearray()
+    for kind in draw(st.lists(st.sampled_from(["frame", "cut", "noise"]), max_size=20)):
+        if kind == "noise":
+            out += draw(st.binary(max_size=8))
+            continue
+        raw = encode_frame(draw(frame_data(False)), escaped=escaped)
+        out += raw if kind == "frame" else raw[: draw(st.integers(1, len(raw) - 1))]
+    return bytes(out)
+
+
+@given(st.booleans(), st.data())
+def test_messy_streams_decode_the_same_however_they_are_split(
+    escaped: bool, data: st.DataObject
+) -> None:
+    stream = data.draw(messy(escaped))
+    whole, one = run(escaped, [stream])
+    parts, many = run(escaped, split(data.draw, stream))
+    singles, each = run(escaped, [bytes((b,)) for b in stream])
+    assert parts == whole == singles
+    counters = [(d.bad_frames, d.dropped_bytes, d.pending) for d in (one, many, each)]
+    assert counters[0] == counters[1] == counters[2]
