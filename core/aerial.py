@@ -32,8 +32,12 @@ class AerialParams:
     """The robot's dock (x, y) in field mm; used as its pose when no marker is seen."""
     dock_heading_deg: float = 90.0
     """The robot's heading at the dock (90: facing the top of the map)."""
-    clearance_mm: float = 0.0
-    """Extra margin kept between the robot's footprint and anything not path."""
+    clearance_mm: float = 5.0
+    """Extra margin kept between the robot's footprint and anything not path.
+
+    Absorbs the map's own error at the path's edge (about a pixel: light clods of
+    soil read as path), so that a footprint the map says fits really does.
+    """
     blur_mm: float = 5.0
     """Sigma of the Gaussian blur before thresholding, in field mm (0: none)."""
     flatten_mm: float = 500.0

@@ -114,7 +114,7 @@ def add_aerial_options(p: argparse.ArgumentParser) -> None:
         "--clearance-mm",
         type=float,
         default=d.clearance_mm,
-        help="extra margin between robot and soil in mm (default 0)",
+        help="extra margin between robot and soil in mm (default 5)",
     )
     p.add_argument(
         "--dock",

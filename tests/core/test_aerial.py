@@ -283,3 +283,16 @@ def test_bad_images_are_input_errors() -> None:
         build_field_map(np.zeros((0, 0, 3), np.uint8))
     with pytest.raises(InputError):
         build_field_map(np.zeros((10, 10, 3), np.float32))
+
+
+@pytest.mark.parametrize(("cell_mm", "mm_per_px"), [(25.0, 2.5), (20.0, 2.0), (25.0, 5.0)])
+def test_fine_cells_keep_the_footprint_on_path(cell_mm: float, mm_per_px: float) -> None:
+    # Fine cells put centres right at the edge of the robot's room: the map's own
+    # error at the path's edge must not let the footprint onto the soil.
+    image, truth = render_aerial(SCENES["dim-noisy"])
+    fmap = build_field_map(image, AerialParams(cell_mm=cell_mm, mm_per_px=mm_per_px))
+    cells = np.argwhere(fmap.navigable)
+    assert len(cells) > 400
+    assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
+    labels, _n = ndimage.label(fmap.navigable)
+    assert all(any(labels[v] == labels[fmap.dock] for v in s.viewpoints) for s in fmap.subfields)
