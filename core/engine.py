@@ -1000,7 +1000,7 @@ class Engine:
             self._fault("planner", f"mission {m.id}: {exc}")
             self._end_mission(m, "failed", str(exc))
             return
-        preview = self._preview(fmap, trip, grid)
+        preview = await self._preview(fmap, trip, grid)
         m.legs = len(trip.stops)
         m.leg_paths = [leg.path for _, leg in preview]
         m.leg_paths += [()] * (len(trip.stops) - len(m.leg_paths))
@@ -1092,7 +1092,9 @@ class Engine:
         self._end_mission(m, "done", "low battery" if low_battery else None)
         self._set_robot_state("idle")
 
-    def _preview(self, fmap: FieldMap, trip: Trip, grid: np.ndarray) -> list[tuple[Pose, Leg]]:
+    async def _preview(
+        self, fmap: FieldMap, trip: Trip, grid: np.ndarray
+    ) -> list[tuple[Pose, Leg]]:
         """The legs as planned from where the robot stands, each from the previous stop,
         with the pose each starts from."""
         legs: list[tuple[Pose, Leg]] = []
@@ -1105,6 +1107,8 @@ class Engine:
             legs.append((pose, leg))
             x, y = fmap.cell_center_mm(stop.cell)
             pose = Pose(x, y, leg.final_heading_deg)
+            # On a big map each leg is a search of the whole grid: let commands in between.
+            await asyncio.sleep(0)
         return legs
 
     def _alternatives(self, stop: Stop, grid: np.ndarray, tried: set[Cell]) -> list[Stop]:
