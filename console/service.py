@@ -2,10 +2,10 @@
 
 Each client first gets the engine's snapshot, then every event, one JSON object per line;
 it may send commands (one per line) and gets exactly one reply to each, matched by `id`.
-A client can never hold the engine up: events are written without waiting, and a client
-whose unsent output passes `max_buffer` bytes (or whose event queue in the engine passes
-its limit) is disconnected. Malformed lines and unknown commands get `ok: false` and the
-connection stays open.
+A client can never hold the engine up: the engine queues its events without waiting, and
+a client is disconnected when its unsent output passes `max_buffer` bytes, when it leaves a
+quarter of that unread for `stall_s`, or when its queue in the engine passes its limit.
+Malformed lines and unknown commands get `ok: false` and the connection stays open.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import logging
 import os
 import socket
 import stat
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +101,7 @@ class _Client:
         self.drop_reason = reason
         if reason:
             log.warning("%s dropped: %s", self.name, reason)
+            self.service.drops.append(reason)
         if self.sub is not None:
             self.sub.close()
         # abort(), not close(): a slow client's unsent bytes are thrown away, not waited for.
@@ -120,9 +122,14 @@ class _Client:
                 t.cancel()
             self.close()
 
+    def backlog(self) -> int:
+        """Bytes written to this client's socket that it has not taken yet."""
+        return self.writer.transport.get_write_buffer_size()
+
     async def _pump(self) -> None:
         assert self.sub is not None
         sub = self.sub
+        high = self.service.max_buffer // 4
         while not self.closed:
             try:
                 message = await sub.get()
@@ -131,13 +138,26 @@ class _Client:
                 return
             if not self.send(message):
                 return
-            # Send whatever else is waiting in one go before yielding again.
-            while not self.closed and sub.pending():
+            # Send whatever else is waiting in one go, up to a quarter of the allowance.
+            while not self.closed and sub.pending() and self.backlog() <= high:
                 try:
                     message = sub.get_nowait()
                 except (LookupError, EOFError):
                     break
                 if not self.send(message):
+                    return
+            if self.backlog() > high:
+                # Only this client's task waits here; the engine keeps queueing its events
+                # (and drops it if they pile up past the subscription's limit).
+                try:
+                    await asyncio.wait_for(self.writer.drain(), self.service.stall_s)
+                except TimeoutError:
+                    self.close(
+                        f"not reading: {self.backlog()} bytes unsent for {self.service.stall_s:g} s"
+                    )
+                    return
+                except (ConnectionError, OSError):
+                    self.close()
                     return
 
     async def _read_commands(self, engine: Engine) -> None:
@@ -203,6 +223,7 @@ class Service:
         max_buffer: int = DEFAULT_MAX_BUFFER,
         max_line: int = DEFAULT_MAX_LINE,
         max_events: int | None = None,
+        stall_s: float = 5.0,
     ) -> None:
         self.engine = engine
         self.path = Path(socket_path)
@@ -211,10 +232,14 @@ class Service:
         self.max_line = max_line
         self.max_events = max_events
         """Events a client may have queued in the engine (None: the engine's default)."""
+        self.stall_s = stall_s
+        """A client that leaves a quarter of `max_buffer` unread this long is dropped."""
         self._server: asyncio.base_events.Server | None = None
         self._clients: set[_Client] = set()
         self._count = 0
         self._inode: int | None = None
+        self.drops: deque[str] = deque(maxlen=100)
+        """Why clients were disconnected by the service, latest last."""
 
     @property
     def clients(self) -> int:
