@@ -950,7 +950,8 @@ class Engine:
         )
         self._finished.append(m.id)
         while len(self._finished) > self.settings.finished_kept:
-            self._finished.popleft()
+            # Months of missions must not pile up in memory; the store keeps them all.
+            self._missions.pop(self._finished.popleft(), None)
 
     async def _runner(self) -> None:
         while True:
