@@ -78,7 +78,7 @@ class FieldwatchApp(App[int]):
     #sensors-header { height: 1; text-style: bold; color: $text-muted; }
     #lower { height: 1fr; }
     #map { width: 1fr; min-width: 24; border: round $primary; }
-    #side { width: 46; }
+    #side { width: 44; }
     #robot { border: round $primary; }
     #log { height: 1fr; border: round $primary; min-height: 3; }
     FieldwatchApp.wide #side { width: 2fr; }

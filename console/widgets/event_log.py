@@ -24,7 +24,7 @@ class EventLog(RichLog):
     """Keeps the newest lines at the bottom; older ones scroll away (bounded)."""
 
     def __init__(self, **kwargs: object) -> None:
-        super().__init__(max_lines=500, wrap=False, markup=False, **kwargs)  # type: ignore[arg-type]
+        super().__init__(max_lines=500, wrap=True, min_width=20, markup=False, **kwargs)  # type: ignore[arg-type]
         self.lines_shown: list[str] = []
         """Plain text of what was written, newest last (bounded like the widget)."""
 

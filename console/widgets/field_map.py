@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import io
+from dataclasses import dataclass
 from typing import Any
 
 from rich.console import Console, Group
-from rich.text import Text
+from rich.text import Span, Text
 from textual.events import Resize
 from textual.widgets import Static
 
@@ -32,25 +33,83 @@ def map_arguments(state: ConsoleState) -> dict[str, Any]:
     }
 
 
-def fit_map(fmap: FieldMap, cols: int, rows: int, **args: Any) -> tuple[Text, Text]:
-    """(grid, legend) of `render_map` so that both fit `cols` x `rows` (pure).
+def widen(text: Text) -> Text:
+    """Every character twice, with its style: square cells on a terminal's tall characters."""
+    lines = []
+    for line in text.split("\n"):
+        spans = [Span(2 * sp.start, 2 * sp.end, sp.style) for sp in line.spans]
+        lines.append(Text("".join(ch + ch for ch in line.plain), style=line.style, spans=spans))
+    out = Text("\n", no_wrap=True, overflow="crop").join(lines)
+    out.no_wrap = True
+    return out
 
-    The grid is cropped, never wrapped; the legend wraps to the width. The grid gets the
-    rows the legend leaves (it is shrunk further when the legend needs more).
+
+def _factor(shape: tuple[int, int], cols: int, rows: int) -> int:
+    return max(1, -(-shape[1] // max(cols, 1)), -(-shape[0] // max(rows, 1)))
+
+
+@dataclass(frozen=True)
+class MapLayout:
+    """How the map uses its panel: rows given to the grid, double width, full legend."""
+
+    grid_rows: int
+    wide: bool
+    """Each cell two characters wide (terminal characters are about twice as tall as wide)."""
+    symbols: bool
+    """Keep the legend's line of symbols; without it only the subfield states remain."""
+
+
+def _render(
+    fmap: FieldMap, cols: int, layout: MapLayout, args: dict[str, Any]
+) -> tuple[Text, Text, int]:
+    size = (cols // 2 if layout.wide else cols, layout.grid_rows)
+    grid = render_map(fmap, max_size=size, legend=False, **args)
+    full = render_map(fmap, max_size=size, legend=True, **args)
+    n = len(grid.plain.split("\n"))
+    lines = full.split("\n", allow_blank=True)[n:]
+    if not layout.symbols:
+        lines = lines[1:]
+    legend = Text("\n").join(lines)
+    legend.rstrip()
+    legend.no_wrap = False
+    return (widen(grid) if layout.wide else grid), legend, n
+
+
+def plan_layout(fmap: FieldMap, cols: int, rows: int, **args: Any) -> MapLayout:
+    """The layout giving the grid the most rows within `cols` x `rows` (pure).
+
+    The legend wraps to the width and takes the rows it needs; the grid is shrunk to the
+    rest. Cells are drawn wide when that costs no detail. When the line of symbols would
+    cost the grid rows, it is left out (the subfield states always stay).
     """
     console = Console(width=cols, file=io.StringIO())
-    grid_rows = rows
-    while True:
-        grid = render_map(fmap, max_size=(cols, grid_rows), legend=False, **args)
-        full = render_map(fmap, max_size=(cols, grid_rows), legend=True, **args)
-        n = len(grid.plain.split("\n"))
-        legend = Text("\n").join(full.split("\n", allow_blank=True)[n:])
-        legend.rstrip()
-        legend.no_wrap = False
-        height = n + len(legend.wrap(console, cols))
-        if height <= rows or grid_rows <= MIN_GRID_ROWS:
-            return grid, legend
-        grid_rows = max(MIN_GRID_ROWS, grid_rows - (height - rows))
+    best: tuple[int, MapLayout] | None = None
+    for symbols in (True, False):
+        grid_rows = rows
+        while True:
+            wide = _factor(fmap.shape, cols // 2, grid_rows) == _factor(fmap.shape, cols, grid_rows)
+            layout = MapLayout(grid_rows, wide, symbols)
+            _, legend, n = _render(fmap, cols, layout, args)
+            height = n + len(legend.wrap(console, cols))
+            if height <= rows or grid_rows <= MIN_GRID_ROWS:
+                break
+            grid_rows = max(MIN_GRID_ROWS, grid_rows - (height - rows))
+        if best is None or n > best[0]:
+            best = (n, layout)
+    assert best is not None
+    return best[1]
+
+
+def fit_map(
+    fmap: FieldMap, cols: int, rows: int, layout: MapLayout | None = None, **args: Any
+) -> tuple[Text, Text, int]:
+    """(grid, legend, characters per cell) of `render_map`, fitting `cols` x `rows` (pure).
+
+    The grid is cropped, never wrapped; see `plan_layout` for how the room is shared.
+    """
+    layout = layout or plan_layout(fmap, cols, rows, **args)
+    grid, legend, _ = _render(fmap, cols, layout, args)
+    return grid, legend, 2 if layout.wide else 1
 
 
 class FieldMapPanel(Static):
@@ -65,10 +124,13 @@ class FieldMapPanel(Static):
         self._fmap: FieldMap | None = None
         self._map_version = -1
         self._last_key: Any = None
+        self._layout: tuple[Any, MapLayout] | None = None
         self._state: ConsoleState | None = None
         self.grid = Text()
         """The grid the panel shows now (rows of characters, see console.maprender)."""
         self.legend = Text()
+        self.cell_chars = 1
+        """Characters per grid block across (2 when drawn wide for square cells)."""
 
     @property
     def text(self) -> str:
@@ -78,7 +140,7 @@ class FieldMapPanel(Static):
     def show(self, state: ConsoleState) -> None:
         self._state = state
         if state.map is None:
-            self._set(Text("no field map yet", style="dim"), Text(), None)
+            self._set(Text("no field map yet", style="dim"), Text(), 1, None)
             return
         if state.map_version != self._map_version:
             self._fmap = field_map_from_dict(state.map)
@@ -96,11 +158,16 @@ class FieldMapPanel(Static):
         if key == self._last_key:
             return
         assert self._fmap is not None
-        self._set(*fit_map(self._fmap, cols, rows, **map_arguments(state)), key)
+        args = map_arguments(state)
+        # Planning tries several sizes; it is redone only when the room or the legend changes.
+        layout_key = (self._map_version, cols, rows, key[-1])
+        if self._layout is None or self._layout[0] != layout_key:
+            self._layout = (layout_key, plan_layout(self._fmap, cols, rows, **args))
+        self._set(*fit_map(self._fmap, cols, rows, self._layout[1], **args), key)
 
-    def _set(self, grid: Text, legend: Text, key: Any) -> None:
+    def _set(self, grid: Text, legend: Text, cell_chars: int, key: Any) -> None:
         self._last_key = key
-        self.grid, self.legend = grid, legend
+        self.grid, self.legend, self.cell_chars = grid, legend, cell_chars
         self.update(Group(grid, legend))
 
     def on_resize(self, event: Resize) -> None:

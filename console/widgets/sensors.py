@@ -15,7 +15,13 @@ from textual.geometry import Region, Size
 from textual.scroll_view import ScrollView
 from textual.strip import Strip
 
-from console.widgets.model import HISTORY_WINDOW_S, ConsoleState, Inspection, SubfieldView
+from console.widgets.model import (
+    HISTORY_STEP_S,
+    HISTORY_WINDOW_S,
+    ConsoleState,
+    Inspection,
+    SubfieldView,
+)
 
 BARS = "▁▂▃▄▅▆▇█"
 STATE_STYLE = {
@@ -59,6 +65,7 @@ def sparkline(
     width: int = TREND_WIDTH,
     window_s: float = HISTORY_WINDOW_S,
     min_span: float = 5.0,
+    min_bucket_s: float = HISTORY_STEP_S,
 ) -> str:
     """The trend of (time, value) points over the last `window_s` as `width` bar characters.
 
@@ -70,7 +77,9 @@ def sparkline(
     if data.size == 0 or width <= 0:
         return " " * max(width, 0)
     end = now_s if now_s is not None else float(data[-1, 0])
-    start = max(end - window_s, float(data[0, 0]))
+    # A short history fills the right-hand end, one bucket per `min_bucket_s` at least, so
+    # readings a minute apart never look like gaps.
+    start = end - min(window_s, max(end - float(data[0, 0]), width * min_bucket_s))
     data = data[data[:, 0] >= start]
     if data.size == 0:
         return " " * width

@@ -63,7 +63,9 @@ class Rig:
         )
 
     def grid(self) -> list[str]:
-        return self.app.query_one(FieldMapPanel).grid.plain.split("\n")
+        """The map panel's grid, one character per map cell (undoing the double width)."""
+        panel = self.app.query_one(FieldMapPanel)
+        return [line[:: panel.cell_chars] for line in panel.grid.plain.split("\n")]
 
     def row(self, sid: str) -> str:
         return self.app.query_one(SensorsTable).row_text(sid)

@@ -323,9 +323,12 @@ def test_fit_map_marks_path_driven_and_robot_where_the_map_says() -> None:
         ),
     )
     fmap = field_map_from_dict(snapshot()["map"])
-    grid, legend = fit_map(fmap, 40, 30, **map_arguments(s))
-    rows = _grid_lines(grid.plain)
-    assert len(rows) == 12 and all(len(r) == 16 for r in rows)  # fits: no shrinking
+    grid, legend, cell_chars = fit_map(fmap, 40, 30, **map_arguments(s))
+    wide = _grid_lines(grid.plain)
+    # Fits without shrinking, each cell drawn two characters wide (terminal cells are tall).
+    assert cell_chars == 2 and len(wide) == 12 and all(len(r) == 32 for r in wide)
+    assert all(r[0::2] == r[1::2] for r in wide)
+    rows = [r[0::2] for r in wide]
     # Robot at cell (10, 8) heading +x: an arrow pointing right.
     assert rows[10][8] == "→"
     # The rest of the planned path is marked; soil and blocked cells are as in the map.
@@ -341,11 +344,21 @@ def test_fit_map_shrinks_the_grid_so_grid_and_wrapped_legend_fit() -> None:
     from core.grid import field_map_from_dict
 
     fmap = field_map_from_dict(snapshot()["map"])
-    cols, rows = 30, 13
-    grid, legend = fit_map(fmap, cols, rows, **map_arguments(state_after()))
+    cols, rows = 30, 12
+    grid, legend, _ = fit_map(fmap, cols, rows, **map_arguments(state_after()))
     grid_rows = _grid_lines(grid.plain)
     wrapped = sum(len(textwrap.wrap(line, cols)) for line in legend.plain.split("\n"))
     assert len(grid_rows) + wrapped <= rows
     assert all(len(r) <= cols for r in grid_rows)
-    # 12 x 16 cells shrunk by a whole factor (here 2: 6 x 8 characters).
-    assert len(grid_rows) < 12 and "1 char = " in legend.plain
+    # 12 x 16 cells shrunk by a whole factor; the subfield states are always in the legend.
+    assert len(grid_rows) == 6 and "S1 ok" in legend.plain and "S2 stale" in legend.plain
+
+
+def test_with_room_to_spare_the_legend_keeps_its_symbols_and_the_scale() -> None:
+    from console.widgets.field_map import fit_map, map_arguments
+    from core.grid import field_map_from_dict
+
+    fmap = field_map_from_dict(snapshot()["map"])
+    grid, legend, _ = fit_map(fmap, 60, 10, **map_arguments(state_after()))
+    assert len(_grid_lines(grid.plain)) == 6  # 12 rows of cells shrunk by 2
+    assert "navigable" in legend.plain and "1 char = 2x2 cells of 100 mm" in legend.plain
