@@ -164,7 +164,9 @@ class SimWorld:
                 continue
             addr = spec.node.upper() if _is_addr64(spec.node) else f"0013A2004200{k:04X}"
             name = spec.node if not _is_addr64(spec.node) else f"SOIL-{sid}"
-            routers.append(SimRouter(addr64=addr, addr16=0x1000 + k, node_id=name))
+            routers.append(
+                SimRouter(addr64=addr, addr16=0x1000 + k, node_id=name, channels=(spec.channel,))
+            )
             self._spec_of_node[name] = spec
         self.xbee = XBeeCoordinatorTwin(
             routers,

@@ -1,0 +1,180 @@
+"""The composition root: what build_simulated and build_from_config wire together, the robot's
+stop first and last, a real SQLite file, the aerial localiser and the radio report."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+import cv2
+import pytest
+
+from console.compose import build_from_config, build_simulated, locate_robot, report_payload
+from console.engine_client import InProcessClient
+from core.clock import ManualClock
+from core.config import load_config
+from core.grid import Pose
+from core.mission import InspectionResult
+from hardware.sim.aerial_image import paper_scene, render_aerial
+from hardware.sim.world import SimWorld
+
+pytestmark = pytest.mark.timeout(90)
+WAIT_S = 30.0
+
+
+def _rx(world: SimWorld) -> list[str]:
+    return [e.what for e in world.firebird.events() if e.what.startswith("rx ")]
+
+
+async def _until(client: InProcessClient, pred: Any) -> dict[str, Any]:
+    async with asyncio.timeout(WAIT_S):
+        async for ev in client.events():
+            if pred(ev):
+                return ev
+    raise AssertionError("events ended")
+
+
+async def test_simulated_system_stops_the_robot_first_and_last(tmp_path: Path) -> None:
+    system = build_simulated(20.0, tmp_path)
+    world = system.world
+    assert world is not None
+    assert system.engine.field_map is world.field_map
+    assert system.engine.clock is world.clock
+    await system.start()
+    try:
+        assert _rx(world)[0] == "rx S"  # before anything could move
+        client = InProcessClient(system.engine)
+        snap = await client.connect()
+        assert snap["links"]["robot"] == "up"
+        reading = await _until(client, lambda e: e["kind"] == "reading")
+        assert reading["node"] in {s.node for s in system.config.sensors}
+    finally:
+        await system.close()
+    assert _rx(world)[-1] == "rx S"
+    assert not world.firebird.plugged and not world.xbee.plugged
+    # The history is a real SQLite file in the data directory, and the reading is in it.
+    db = tmp_path / "fieldwatch.db"
+    with sqlite3.connect(db) as conn:
+        assert conn.execute("select count(*) from readings").fetchone()[0] >= 1
+    await system.close()  # twice is harmless
+
+
+def _config(tmp_path: Path, **ports: str) -> Path:
+    photo, _ = render_aerial(paper_scene(robot=Pose(1000.0, 1450.0, 90.0)))
+    cv2.imwrite(str(tmp_path / "field.png"), photo)
+    robot = ports.get("robot", "sim")
+    network = ports.get("network", "sim")
+    extra = ports.get("extra", "")
+    sensors = "".join(
+        f'[[sensors]]\nsubfield = "S{k}"\nnode = "0013A20041A7000{k}"\n' for k in range(1, 6)
+    )
+    text = f"""
+[field]
+image = "field.png"
+dock_mm = [1000.0, 1450.0]
+
+[robot]
+port = "{robot}"
+
+[network]
+port = "{network}"
+{extra}
+
+[camera]
+source = "sim"
+
+[storage]
+data_dir = "data"
+
+{sensors}
+"""
+    path = tmp_path / "fieldwatch.toml"
+    path.write_text(text)
+    return path
+
+
+async def test_config_with_an_image_and_a_missing_robot(tmp_path: Path) -> None:
+    config = load_config(_config(tmp_path, robot=str(tmp_path / "no-such-tty")))
+    system = build_from_config(config, speed=20.0)
+    assert system.world is not None  # for the simulated network and camera
+    fmap = system.engine.field_map
+    assert [s.id for s in fmap.subfields] == ["S1", "S2", "S3", "S4", "S5"]
+    assert system.data_dir == tmp_path / "data"
+    await system.start()
+    try:
+        client = InProcessClient(system.engine)
+        snap = await client.connect()
+        # The robot is not there: the engine says so and carries on monitoring.
+        assert snap["links"]["robot"] == "down"
+        await _until(client, lambda e: e["kind"] == "reading")
+        reply = await client.command({"id": 1, "cmd": "reset"})
+        assert reply["ok"] is False
+    finally:
+        await system.close()
+
+
+async def test_verdict_is_reported_over_the_radio(tmp_path: Path) -> None:
+    target = "0013A20041A70003"
+    config = load_config(_config(tmp_path, extra=f'report_address = "{target}"'))
+    system = build_from_config(config, speed=40.0, settings={"auto_dispatch": False})
+    world = system.world
+    assert world is not None
+    await system.start()
+    try:
+        client = InProcessClient(system.engine)
+        await client.connect()
+        reply = await client.command({"id": 1, "cmd": "inspect", "subfield": "S3", "quick": True})
+        assert reply["ok"] is True
+        result = await _until(client, lambda e: e["kind"] == "inspection")
+
+        async def delivered() -> None:
+            while not world.xbee.transmissions:
+                await asyncio.sleep(0.02)
+
+        await asyncio.wait_for(delivered(), WAIT_S)
+    finally:
+        await system.close()
+    dest, payload = world.xbee.transmissions[0]
+    assert dest == target
+    words = payload.decode("ascii").split()
+    assert words[:3] == ["FW", "S3", result["verdict"]]
+    assert float(words[3]) == pytest.approx(result["mean_vwc_pct"], abs=0.06)
+
+
+def test_report_payload_without_a_value() -> None:
+    r = InspectionResult(
+        mission=4,
+        subfield="S2",
+        verdict="incomplete",
+        mean_vwc_pct=None,
+        min_vwc_pct=None,
+        max_vwc_pct=None,
+        viewpoints=(),
+        sensor_vwc_pct=None,
+        time_s=0.0,
+        threshold_pct=20.0,
+    )
+    assert report_payload(r) == b"FW S2 incomplete - 4\n"
+
+
+def test_locate_robot_from_an_aerial_photo() -> None:
+    world = SimWorld(clock=ManualClock(), seed=5)
+    try:
+        corners = world.field_map.corners_px
+        assert corners is not None
+        for pose in (Pose(1000.0, 1450.0, 90.0), Pose(1440.0, 560.0, -35.0)):
+            world.firebird._pose = pose  # not running: placed by hand
+            seen = locate_robot(world.aerial_camera.grab(1.0), corners, world.config.field.params)
+            assert seen is not None
+            assert math.hypot(seen.x_mm - pose.x_mm, seen.y_mm - pose.y_mm) < 15.0
+            assert abs((seen.heading_deg - pose.heading_deg + 180) % 360 - 180) < 4.0
+        # Off the photo's field (a robot carried away): not found, never a made-up pose.
+        world.firebird._pose = Pose(-500.0, -500.0, 0.0)
+        assert (
+            locate_robot(world.aerial_camera.grab(1.0), corners, world.config.field.params) is None
+        )
+    finally:
+        world.stop()
