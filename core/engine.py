@@ -341,6 +341,7 @@ class Engine:
         self._last_heartbeat = -math.inf
         self._low_battery_warned = False
         self._started = False
+        self._loop: asyncio.AbstractEventLoop | None = None
         self.readings_total = 0
         """Readings accepted since start (for monitoring and benchmarks)."""
 
@@ -351,6 +352,7 @@ class Engine:
         if self._started:
             return
         self._started = True
+        self._loop = asyncio.get_running_loop()
         # Before anything else can move: whatever the robot was doing when we died, it stops.
         try:
             await self._robot.stop()
@@ -711,13 +713,35 @@ class Engine:
         return [{"time": self._clock.iso(r.time_s), **inspection_fields(r)} for r in items]
 
     def set_link(self, link: str, state: str) -> None:
-        """Adapters report their link state here (`up` / `down`)."""
+        """Adapters report their link state here (`up` / `down`); callable from any thread."""
+        if not self._on_loop(self.set_link, link, state):
+            return
         self._set_link(link, state)
+
+    def _on_loop(self, fn: Callable[..., Any], *args: Any) -> bool:
+        """True when called on the engine's loop; otherwise hands the call over to it.
+
+        Adapter callbacks come from their reader threads; engine state is only touched on
+        the loop.
+        """
+        try:
+            here = asyncio.get_running_loop()
+        except RuntimeError:
+            here = None
+        if self._loop is None or here is self._loop:
+            return True
+        self._loop.call_soon_threadsafe(fn, *args)
+        return False
 
     # -- sensor readings -----------------------------------------------------------------------
 
     def accept(self, sample: SensorSample) -> None:
-        """Take one sample (from the feed, or a test/benchmark); stored and published soon."""
+        """Take one sample (from the feed, or a test/benchmark); stored and published soon.
+
+        Callable from any thread (it is handed over to the engine's loop).
+        """
+        if not self._on_loop(self.accept, sample):
+            return
         spec = self._spec_by_key.get((sample.node.upper(), sample.channel.upper()))
         if spec is None:
             key = (sample.node, sample.channel)

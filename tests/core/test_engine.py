@@ -570,3 +570,25 @@ async def test_a_subfield_walled_in_mid_trip_is_reported_incomplete(tmp_path: Pa
     assert insp["verdict"] == "incomplete"
     assert all(v["reason"] == "not reached" for v in insp["viewpoints"])
     assert not cells_visited(rig.robot.trace, rig.fmap) & rig.robot.obstacles
+
+
+async def test_adapters_may_report_from_their_own_threads() -> None:
+    import threading  # the test plays an adapter's reader thread; core itself starts none
+
+    rig = await make_rig(None)
+    spec = rig.specs["S2"]
+
+    def reader() -> None:
+        rig.engine.set_link("sensors", "down")
+        rig.engine.accept(sample(spec, 27.0))
+
+    t = threading.Thread(target=reader)
+    t.start()
+    t.join(5.0)
+    # Nothing happened on the adapter's thread: the calls wait for the loop.
+    assert rig.engine.snapshot_message()["links"]["sensors"] != "down"
+    assert rig.engine.readings_total == 0
+    await rig.settle()
+    assert rig.kinds("link", link="sensors", state="down")
+    assert [e["subfield"] for e in rig.kinds("reading")] == ["S2"]
+    await rig.engine.stop()
