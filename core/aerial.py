@@ -74,6 +74,8 @@ class AerialAnalysis:
 
 # The field is looked for on a copy whose long side is about this many pixels.
 _FIND_LONG_SIDE = 1400
+# The stricter reading of tape darkness, as a fraction of `tape_ratio`.
+_STRICT_TAPE = 0.6
 
 
 def build_field_map(image_bgr: np.ndarray, params: AerialParams = AerialParams()) -> FieldMap:
@@ -195,13 +197,36 @@ def find_field_quad(value: np.ndarray, params: AerialParams = AerialParams()) ->
     three, brown soil is not). Raises `FieldNotFoundError` when no closed,
     four-sided taped region is in view.
     """
-    h, w = value.shape[:2]
     value = cv2.GaussianBlur(value, (5, 5), 0)
-    dark = _dark_mask(value, params.tape_ratio)
+    ratio = _ratio_to_local_white(value)
+    # Two readings of "dark": the configured one, and a stricter one under which dark
+    # (wet) soil next to bright path is not taken for tape. The stricter one wins
+    # only when it finds a clearly bigger field: then the configured one took soil
+    # for tape and found a region inside the field. Otherwise the stricter one has
+    # at best the same field, at worst a ring opened where blur thins the tape.
+    best, best_area = None, 0.0
+    for limit in (params.tape_ratio, _STRICT_TAPE * params.tape_ratio):
+        dark = cv2.compare(ratio, round(255 * limit), cv2.CMP_LT)
+        quad = _largest_enclosed_quad(dark, params.min_field_frac)
+        if quad is not None:
+            area = abs(cv2.contourArea(quad.astype(np.float32)))
+            if area > best_area * 1.25:
+                best, best_area = quad, area
+    if best is not None:
+        edges = _edge_quad(value, best)
+        return edges if edges is not None else best
+    raise FieldNotFoundError(
+        "no field found: no closed region bounded by dark tape is fully in view "
+        "(check that the whole taped boundary is in the picture and darker than the soil)"
+    )
+
+
+def _largest_enclosed_quad(dark: np.ndarray, min_field_frac: float) -> np.ndarray | None:
+    h, w = dark.shape
     dark = cv2.morphologyEx(dark, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     inside = cv2.bitwise_not(dark)
     _n, labels, stats, _centroids = cv2.connectedComponentsWithStats(inside, connectivity=4)
-    min_area = params.min_field_frac * h * w
+    min_area = min_field_frac * h * w
     x0, y0, bw, bh, area = (stats[:, i] for i in range(5))
     enclosed = (x0 > 0) & (y0 > 0) & (x0 + bw < w) & (y0 + bh < h) & (area >= min_area)
     for k in np.argsort(-area):
@@ -210,17 +235,12 @@ def find_field_quad(value: np.ndarray, params: AerialParams = AerialParams()) ->
         crop = (labels[y0[k] : y0[k] + bh[k], x0[k] : x0[k] + bw[k]] == k).astype(np.uint8)
         quad = _quad_of_region(crop, float(area[k]))
         if quad is not None:
-            quad = quad + np.array([x0[k], y0[k]], np.float64)
-            edges = _edge_quad(value, quad)
-            return edges if edges is not None else quad
-    raise FieldNotFoundError(
-        "no field found: no closed region bounded by dark tape is fully in view "
-        "(check that the whole taped boundary is in the picture and darker than the soil)"
-    )
+            return quad + np.array([x0[k], y0[k]], np.float64)
+    return None
 
 
-def _dark_mask(value: np.ndarray, ratio: float) -> np.ndarray:
-    """Pixels darker than `ratio` of the brightest pixels around them (uneven light cancels)."""
+def _ratio_to_local_white(value: np.ndarray) -> np.ndarray:
+    """uint8 brightness as a fraction (x 255) of the brightest pixels around it."""
     h, w = value.shape
     step = max(1, max(h, w) // 200)
     tiny = cv2.resize(value, (max(1, w // step), max(1, h // step)), interpolation=cv2.INTER_AREA)
@@ -228,8 +248,7 @@ def _dark_mask(value: np.ndarray, ratio: float) -> np.ndarray:
     local = cv2.dilate(tiny, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
     local = cv2.GaussianBlur(local, (0, 0), k / 3.0)
     local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR)
-    limit = cv2.multiply(local, ratio, dtype=cv2.CV_8U)
-    return cv2.compare(value, limit, cv2.CMP_LT)
+    return cv2.divide(value, cv2.max(local, 1), scale=255.0)
 
 
 def _quad_of_region(mask: np.ndarray, area: float) -> np.ndarray | None:

@@ -296,3 +296,37 @@ def test_fine_cells_keep_the_footprint_on_path(cell_mm: float, mm_per_px: float)
     assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
     labels, _n = ndimage.label(fmap.navigable)
     assert all(any(labels[v] == labels[fmap.dock] for v in s.viewpoints) for s in fmap.subfields)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"soil_bgr": (30, 45, 70)},  # wet, dark soil: nearly as dark as the tape
+        {"ground_bgr": (225, 225, 225)},  # bright paving around the field
+        {"ground_bgr": (40, 40, 40)},  # asphalt: the tape merges into the ground
+        {"noise_sigma": 25, "jpeg_quality": 30},
+        {"light_gradient": 0.8, "light_angle_deg": 120},
+        {"blur_px": 2.0},
+        {"clutter": 6, "seed": 8},
+    ],
+    ids=[
+        "dark-soil",
+        "bright-ground",
+        "dark-ground",
+        "noise-jpeg30",
+        "gradient-80",
+        "blur",
+        "clutter6",
+    ],
+)
+def test_field_found_in_hard_conditions(overrides: dict) -> None:
+    image, truth = render_aerial(paper_scene(zoom=0.6, rotation_deg=12, tilt_deg=10, **overrides))
+    fmap = build_field_map(image)
+    assert np.linalg.norm(fmap.corners_px - truth.corners_px, axis=1).max() < 1.0
+    true_labels = truth.soil_labels(fmap.cell_mm)
+    assert len(fmap.subfields) == 5
+    for k in range(1, 6):
+        found, true = fmap.soil == k, true_labels == k
+        assert (found & true).sum() / (found | true).sum() > 0.9
+    cells = np.argwhere(fmap.navigable)
+    assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
