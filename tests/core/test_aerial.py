@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 import pytest
-from scipy import ndimage
 
 from core.aerial import AerialParams, analyse_field, build_field_map
 from core.errors import FieldNotFoundError, InputError
@@ -55,6 +55,30 @@ SCENES = {
         seed=9,
     ),
 }
+
+
+def components(mask: np.ndarray) -> np.ndarray:
+    """4-connected component labels of a boolean grid (0 = not in the mask), by plain BFS.
+
+    4-connected reachability implies 8-connected reachability without corner cutting,
+    so whatever the planner's connectivity, these cells are reachable from each other.
+    """
+    labels = np.zeros(mask.shape, np.int32)
+    rows, cols = mask.shape
+    n = 0
+    for start in zip(*np.nonzero(mask), strict=True):
+        if labels[start]:
+            continue
+        n += 1
+        labels[start] = n
+        queue = deque([start])
+        while queue:
+            r, c = queue.popleft()
+            for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+                if 0 <= nr < rows and 0 <= nc < cols and mask[nr, nc] and not labels[nr, nc]:
+                    labels[nr, nc] = n
+                    queue.append((nr, nc))
+    return labels
 
 
 @pytest.fixture(scope="module", params=sorted(SCENES))
@@ -116,8 +140,7 @@ def test_every_subfield_is_seen_from_cells_reachable_from_the_dock(
 ) -> None:
     _name, fmap, truth = case
     assert fmap.dock is not None and fmap.navigable[fmap.dock]
-    # 4-connected reachability implies 8-connected without corner cutting.
-    labels, _n = ndimage.label(fmap.navigable)
+    labels = components(fmap.navigable)
     home = labels[fmap.dock]
     true_labels = truth.soil_labels(2.0)
     for k, sub in enumerate(fmap.subfields, start=1):
@@ -153,7 +176,7 @@ def test_the_robot_does_not_block_planning_where_it_stands(
         pytest.skip("no robot in this scene")
     cell = fmap.cell_at_mm(truth.robot.x_mm, truth.robot.y_mm)
     assert fmap.navigable[cell]
-    labels, _n = ndimage.label(fmap.navigable)
+    labels = components(fmap.navigable)
     assert labels[cell] == labels[fmap.dock]
 
 
@@ -294,7 +317,7 @@ def test_fine_cells_keep_the_footprint_on_path(cell_mm: float, mm_per_px: float)
     cells = np.argwhere(fmap.navigable)
     assert len(cells) > 400
     assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
-    labels, _n = ndimage.label(fmap.navigable)
+    labels = components(fmap.navigable)
     assert all(any(labels[v] == labels[fmap.dock] for v in s.viewpoints) for s in fmap.subfields)
 
 

@@ -114,14 +114,12 @@ def test_truth_clearance_is_exact_at_known_points() -> None:
 
 
 def test_truth_soil_labels_are_five_regions_in_reading_order() -> None:
-    from scipy import ndimage
-
     _image, truth = render_aerial(BASE)
     labels = truth.soil_labels(5.0)
     assert set(np.unique(labels)) == {0, 1, 2, 3, 4, 5}
     for k in range(1, 6):
-        _lab, n = ndimage.label(labels == k)
-        assert n == 1  # each is one connected region
+        n, _lab = cv2.connectedComponents((labels == k).astype(np.uint8), connectivity=8)
+        assert n == 2  # background and one connected region
     cy, cx = (np.mean(np.argwhere(labels == k), axis=0) for k in (1,)).__next__()
     assert cy < 160 and cx < 200  # S1 is top-left (rows 0..319, cols 0..399)
     centre = np.argwhere(labels == 3).mean(axis=0)
