@@ -381,7 +381,7 @@ class Engine:
         """Stop the robot and the engine's tasks; pending readings are stored first."""
         self._stop_reason = self._stop_reason or _Stopped("aborted", "engine stopped")
         current = self._current  # cancelling the runner clears it
-        with contextlib.suppress(DeviceError):
+        with contextlib.suppress(Exception):
             await self._robot.stop()
         for t in self._tasks:
             t.cancel()
@@ -524,13 +524,14 @@ class Engine:
 
     async def estop(self) -> None:
         """Stop the robot now and refuse motion until `reset`."""
-        # First, before any other await of ours: straight to the robot.
+        # The flags first (no await in between, so the robot hears it no later), so the
+        # trip cannot start another move while the e-stop is on its way; then the robot.
+        self._estopped = True
+        self._stop_reason = _Stopped("aborted", "e-stop")
         try:
             await self._robot.estop()
         except Exception as exc:  # whatever the adapter did, the engine itself stops all motion
             self._fault("robot", f"e-stop could not reach the robot: {exc}")
-        self._estopped = True
-        self._stop_reason = _Stopped("aborted", "e-stop")
         self._cancel_queued("aborted", "e-stop")
         self._set_robot_state("estopped")
 
@@ -584,7 +585,12 @@ class Engine:
         """Rebuild the field map from the aerial source; used from the next mission on."""
         if self._map_source is None:
             raise InputError("no aerial image source is configured")
+        if self._current is not None:
+            # A trip plans on the map it started with; swapping it under the robot is unsafe.
+            raise InputError("a mission is running: refresh the map when it has ended")
         fmap = await _maybe_await(self._map_source())
+        if self._current is not None:
+            raise InputError("a mission started while the map was being made: try again later")
         if not isinstance(fmap, FieldMap):
             raise DeviceError("the aerial source gave no field map")
         self._fmap = fmap
@@ -636,6 +642,8 @@ class Engine:
         cid = cmd.get("id") if isinstance(cmd, dict) else None
         if not isinstance(cid, (int, str, float)) or isinstance(cid, bool):
             cid = None
+        elif isinstance(cid, float) and not math.isfinite(cid):
+            cid = None  # NaN or infinity cannot go back out as JSON
         try:
             if not isinstance(cmd, dict):
                 raise InputError("a command is a JSON object")

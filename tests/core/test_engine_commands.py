@@ -52,6 +52,8 @@ async def test_garbage_lines_and_odd_ids() -> None:
     for line in (b"\xff\xfe", "{not json", "", "null", "42", '"estop"'):
         reply = await rig.engine.handle_line(line)
         assert reply["ok"] is False and reply["id"] is None
+    reply = await rig.engine.handle_line('{"id": NaN, "cmd": "ping"}')
+    assert reply["ok"] and reply["id"] is None
     reply = await rig.engine.handle({"id": {"nested": 1}, "cmd": "ping"})
     assert reply["ok"] and reply["id"] is None  # an id that cannot be echoed becomes null
     reply = await rig.engine.handle_line('{"id": 3, "cmd": "auto_dispatch", "on": false}')
@@ -61,14 +63,16 @@ async def test_garbage_lines_and_odd_ids() -> None:
     await rig.engine.stop()
 
 
-async def test_reset_while_a_mission_runs_is_refused(tmp_path: Path) -> None:
-    rig = await make_rig(tmp_path)
+async def test_reset_and_map_refresh_while_a_mission_runs_are_refused(tmp_path: Path) -> None:
+    rig = await make_rig(tmp_path, map_source=make_field)
     await rig.engine.handle({"cmd": "inspect", "subfield": "S2"})
     await rig.robot.moving.wait()
     reply = await rig.engine.handle({"id": 1, "cmd": "reset"})
     assert not reply["ok"] and "running" in reply["error"]
     reply = await rig.engine.handle({"id": 2, "cmd": "dock"})
     assert not reply["ok"]
+    reply = await rig.engine.handle({"id": 3, "cmd": "refresh_map"})
+    assert not reply["ok"] and "mission is running" in reply["error"]
     await rig.engine.stop()
 
 
