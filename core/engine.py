@@ -750,7 +750,8 @@ class Engine:
         """
         if not self._on_loop(self.accept, sample):
             return
-        spec = self._spec_by_key.get((sample.node.upper(), sample.channel.upper()))
+        key = (sample.node.upper(), sample.channel.upper())
+        spec = self._spec_by_key.get(key) or self._spec_by_name(key)
         if spec is None:
             key = (sample.node, sample.channel)
             if key not in self._unknown_nodes:
@@ -767,6 +768,18 @@ class Engine:
             self._flush()
         else:
             self._pending_flag.set()
+
+    def _spec_by_name(self, key: tuple[str, str]) -> SensorSpec | None:
+        """A spec naming the node by its identifier (NI) while samples carry its address:
+        the feed's learnt names (`node_names`, address -> NI) translate; cached once found."""
+        names = getattr(self._feed, "node_names", None)
+        if not names:
+            return None
+        alias = next((v for k, v in dict(names).items() if k.upper() == key[0]), None)
+        spec = None if alias is None else self._spec_by_key.get((alias.upper(), key[1]))
+        if spec is not None:
+            self._spec_by_key[key] = spec
+        return spec
 
     async def _consume(self) -> None:
         assert self._feed is not None

@@ -18,6 +18,7 @@ from test_engine_fixtures import (
     cells_visited,
     dock_pose,
     make_field,
+    pin_volts_for,
     sample,
     specs,
     wait_for,
@@ -26,7 +27,7 @@ from test_engine_fixtures import (
 from core.clock import ManualClock, parse_iso
 from core.engine import Engine, EngineSettings
 from core.grid import FieldMap
-from core.sensors import AlarmPolicy, SensorSpec
+from core.sensors import AlarmPolicy, SensorSample, SensorSpec
 from core.store import Store
 
 POLICY = AlarmPolicy(threshold_pct=20.0, hysteresis_pct=3.0, debounce=3, max_age_s=120.0)
@@ -592,3 +593,36 @@ async def test_adapters_may_report_from_their_own_threads() -> None:
     assert rig.kinds("link", link="sensors", state="down")
     assert [e["subfield"] for e in rig.kinds("reading")] == ["S2"]
     await rig.engine.stop()
+
+
+async def test_sensor_named_by_its_node_identifier_is_matched_through_the_feed(
+    tmp_path: Path,
+) -> None:
+    rig = await make_rig(None)
+    # The config names S1's node "SOIL-1"; API frames carry the address, which the feed
+    # has learnt (remote AT NI) belongs to SOIL-1.
+    from dataclasses import replace as dc_replace
+
+    named = dc_replace(rig.specs["S1"], node="SOIL-1")
+    address = "0013A20041A70099"
+    rig.feed.node_names = {address: "SOIL-1"}  # type: ignore[attr-defined]
+    engine = Engine(
+        rig.fmap,
+        sensors=[named],
+        robot=rig.robot,
+        feed=rig.feed,
+        clock=rig.clock,
+        settings=EngineSettings(alarm=POLICY),
+        estimator=len,
+    )
+    await rig.engine.stop()
+    sub = engine.subscribe()
+    await engine.start()
+    rig.feed.push(SensorSample(address, "AD1", None, pin_volts_for(24.0, named), 0.0))
+    await rig.clock.sleep(1.0)
+    readings = [
+        m for m in (sub.get_nowait() for _ in range(sub.pending())) if m["kind"] == "reading"
+    ]
+    assert [r["subfield"] for r in readings] == ["S1"]
+    assert readings[0]["vwc_pct"] == pytest.approx(24.0, abs=0.01)
+    await engine.stop()
