@@ -101,7 +101,7 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
     if _resolves(scale, corners, params.field_mm, mpp):
         src, src_scale = small_grey, scale
     else:
-        src, src_scale = _grey_and_value(image)[0], 1
+        src, src_scale = _grey(image), 1
     rectified = _rectify(src, (corners + 0.5) / src_scale - 0.5, params.field_mm, mpp, size)
 
     field_px = (min(size[0], round(w_mm / mpp)), min(size[1], round(h_mm / mpp)))
@@ -171,13 +171,19 @@ def _check_image(image: np.ndarray) -> np.ndarray:
     raise InputError(f"the aerial image has an unsupported shape {image.shape}")
 
 
+def _grey(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return image
+    code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+    return cv2.cvtColor(image, code)
+
+
 def _grey_and_value(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Luma (for path vs soil) and the brightest channel (for tape vs brown soil)."""
     if image.ndim == 2:
         return image, image
-    code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
     b, g, r = cv2.split(image)[:3]
-    return cv2.cvtColor(image, code), cv2.max(cv2.max(b, g), r)
+    return _grey(image), cv2.max(cv2.max(b, g), r)
 
 
 def _downscale(image: np.ndarray, scale: int) -> np.ndarray:
@@ -515,7 +521,10 @@ def navigable_cells(white: np.ndarray, params: AerialParams, shape: tuple[int, i
 def find_subfields(
     white: np.ndarray, navigable: np.ndarray, params: AerialParams, field_px: tuple[int, int]
 ) -> tuple[np.ndarray, tuple[Subfield, ...]]:
-    """Per-cell soil labels and the subfields: connected soil regions bigger than a footprint."""
+    """Per-cell soil labels and the subfields: connected soil regions bigger than a footprint.
+
+    A cell belongs to the subfield that covers more than half of it.
+    """
     rows, cols = navigable.shape
     mpp = params.mm_per_px
     fw, fh = field_px
@@ -547,15 +556,15 @@ def find_subfields(
     cell_px = params.cell_mm / mpp
     mx, my = _cell_centres_px((rows, cols), cell_px)
     nav_r, nav_c = np.nonzero(navigable)
-    reach_px = params.robot_mm / mpp + 0.5
+    px, py = mx[nav_r, nav_c], my[nav_r, nav_c]
+    margin = math.ceil(params.robot_mm / mpp + 0.5 + cell_px) + 1
     subfields = []
     for new, k in enumerate(ordered, start=1):
+        # Viewpoints: navigable cell centres within one robot diameter of this soil,
+        # measured on a distance transform of the region's neighbourhood only.
         x, y, bw, bh = (int(v) for v in stats[k, :4])
-        margin = math.ceil(reach_px + cell_px) + 1
         x0, y0 = max(0, x - margin), max(0, y - margin)
         x1, y1 = min(white.shape[1], x + bw + margin), min(white.shape[0], y + bh + margin)
-        px = mx[nav_r, nav_c]
-        py = my[nav_r, nav_c]
         sel = (px >= x0) & (px <= x1 - 1) & (py >= y0) & (py <= y1 - 1)
         views: tuple[Cell, ...] = ()
         if np.any(sel):
@@ -600,9 +609,7 @@ def _find_robot_pose(image: np.ndarray, corners: np.ndarray, params: AerialParam
     mpp = params.marker_mm_per_px
     w_mm, h_mm = params.field_mm
     size = (max(1, round(w_mm / mpp)), max(1, round(h_mm / mpp)))
-    rect = _rectify(image, corners, params.field_mm, mpp, size)
-    if rect.ndim == 3:
-        rect = cv2.cvtColor(rect, cv2.COLOR_BGR2GRAY if rect.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    rect = _grey(_rectify(image, corners, params.field_mm, mpp, size))
     pose = find_robot(rect, mpp, params.marker_id)
     if pose is None or not (0 <= pose.x_mm < w_mm and 0 <= pose.y_mm < h_mm):
         return None
