@@ -159,6 +159,16 @@ def _check_params(p: AerialParams) -> None:
         raise InputError(f"min white fraction must be within 0..1, got {p.min_white:g}")
     if p.threshold is not None and not 0 <= p.threshold <= 255:
         raise InputError(f"threshold must be within 0..255, got {p.threshold}")
+    if not p.robot_mm / 2.0 + p.clearance_mm >= 0:
+        raise InputError(f"clearance {p.clearance_mm:g} mm is more negative than the robot radius")
+    if not (p.blur_mm >= 0 and p.flatten_mm >= 0):
+        raise InputError("blur and flatten radii must not be negative")
+    if not 0.0 < p.tape_ratio < 1.0:
+        raise InputError(f"tape ratio must be within 0..1, got {p.tape_ratio:g}")
+    if not 0.0 < p.min_field_frac < 1.0:
+        raise InputError(f"min field fraction must be within 0..1, got {p.min_field_frac:g}")
+    if not p.marker_mm_per_px > 0:
+        raise InputError(f"marker mm per pixel must be positive, got {p.marker_mm_per_px:g}")
     if (w / p.mm_per_px) * (h / p.mm_per_px) > 64e6:
         raise InputError(f"{p.mm_per_px:g} mm per pixel is too fine for a {w:g} x {h:g} mm field")
 

@@ -294,6 +294,11 @@ def test_field_without_tape_is_not_found() -> None:
         (AerialParams(threshold=300), "threshold"),
         (AerialParams(robot_mm=-5.0), "robot"),
         (AerialParams(field_mm=(1e6, 1e6)), "too fine"),
+        (AerialParams(clearance_mm=-100.0), "clearance"),
+        (AerialParams(blur_mm=-1.0), "blur"),
+        (AerialParams(tape_ratio=1.5), "tape ratio"),
+        (AerialParams(min_field_frac=0.0), "min field"),
+        (AerialParams(marker_mm_per_px=0.0), "marker"),
     ],
 )
 def test_bad_parameters_name_the_problem(params: AerialParams, message: str) -> None:
