@@ -342,6 +342,7 @@ class Engine:
         self._low_battery_warned = False
         self._started = False
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._reports: set[asyncio.Future[Any]] = set()
         self.readings_total = 0
         """Readings accepted since start (for monitoring and benchmarks)."""
 
@@ -962,8 +963,8 @@ class Engine:
     ) -> _Mission:
         now = self._clock.now()
         mid = self._store_call("create_mission", list(subfields), now)
-        if mid is None:
-            self._local_ids += 1
+        if mid is None:  # no store, or it failed: number missions ourselves, never reusing one
+            self._local_ids = max([self._local_ids, *self._missions]) + 1
             mid = self._local_ids
         m = _Mission(int(mid), list(subfields), kind=kind, quick=quick)
         self._missions[m.id] = m
@@ -1013,7 +1014,7 @@ class Engine:
                     await self._run(m)
                 except Exception as exc:  # a bug must not leave the robot driving
                     log.exception("mission %s crashed", m.id)
-                    with contextlib.suppress(DeviceError):
+                    with contextlib.suppress(Exception):
                         await self._robot.stop()
                     self._fault("engine", f"mission {m.id} failed: {type(exc).__name__}: {exc}")
                     self._end_mission(m, "failed", f"internal error: {exc}")
@@ -1325,8 +1326,8 @@ class Engine:
             return
         try:
             pose = await _maybe_await(self._localise())
-        except FieldwatchError as exc:
-            self._fault("localiser", str(exc))
+        except Exception as exc:  # no aerial fix is not fatal: dead reckoning carries on
+            self._fault("localiser", str(exc) or type(exc).__name__)
             return
         if isinstance(pose, Pose):
             self._pose = pose
@@ -1344,8 +1345,8 @@ class Engine:
             try:
                 frame = await self._camera.grab(s.camera_timeout_s)
                 break
-            except DeviceError as exc:
-                error = str(exc)
+            except Exception as exc:  # DeviceError by contract; anything else counts the same
+                error = str(exc) or type(exc).__name__
                 if attempt < s.camera_retries:
                     await self._clock.sleep(s.camera_retry_delay_s)
         if frame is None:
@@ -1356,8 +1357,8 @@ class Engine:
             return ViewpointValue(stop.cell, None, reason=missions.NO_FRAME), None
         try:
             est = self._estimator(frame)
-        except FieldwatchError as exc:
-            return ViewpointValue(stop.cell, None, reason=str(exc)), frame
+        except Exception as exc:  # an odd frame spoils one viewpoint, not the mission
+            return ViewpointValue(stop.cell, None, reason=f"no estimate: {exc}"), frame
         return (
             ViewpointValue(
                 stop.cell,
@@ -1402,11 +1403,14 @@ class Engine:
             try:
                 out = self._report(result)
                 if inspect.isawaitable(out):
-                    asyncio.ensure_future(out).add_done_callback(self._report_done)
+                    task = asyncio.ensure_future(out)
+                    self._reports.add(task)  # a task nobody holds may be collected mid-flight
+                    task.add_done_callback(self._report_done)
             except Exception as exc:  # reporting is optional: never at the cost of the mission
                 self._fault("report", f"verdict not reported: {exc}")
 
     def _report_done(self, fut: asyncio.Future[Any]) -> None:
+        self._reports.discard(fut)
         if not fut.cancelled() and fut.exception() is not None:
             self._fault("report", f"verdict not reported: {fut.exception()}")
 
