@@ -1482,7 +1482,7 @@ class Engine:
         try:
             async with self._robot_lock:
                 alive = await self._robot.ping()
-        except DeviceError:
+        except Exception:  # any failure to answer is a silent robot
             alive = False
         if alive:
             self._set_link("robot", "up")
@@ -1498,7 +1498,7 @@ class Engine:
         try:
             async with self._robot_lock:
                 volts = await self._robot.battery_v()
-        except DeviceError:
+        except Exception:  # no reading now; the heartbeat reports a dead link
             return
         if volts is None:
             return
