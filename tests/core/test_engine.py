@@ -626,3 +626,17 @@ async def test_sensor_named_by_its_node_identifier_is_matched_through_the_feed(
     assert [r["subfield"] for r in readings] == ["S1"]
     assert readings[0]["vwc_pct"] == pytest.approx(24.0, abs=0.01)
     await engine.stop()
+
+
+async def test_a_silent_robot_is_noticed_while_idle() -> None:
+    rig = await make_rig(None, settings=EngineSettings(alarm=POLICY, heartbeat_s=5.0))
+    await rig.settle(6.0)
+    assert rig.engine.snapshot_message()["links"]["robot"] == "up"
+    rig.robot.alive = False
+    await rig.settle(6.0)
+    assert rig.kinds("link", link="robot", state="down")
+    assert any("does not answer" in f["message"] for f in rig.kinds("fault", source="robot"))
+    rig.robot.alive = True
+    await rig.settle(6.0)
+    assert rig.kinds("link", link="robot", state="up")
+    await rig.engine.stop()
