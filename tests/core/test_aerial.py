@@ -168,12 +168,10 @@ def test_robot_pose_from_its_marker(case: tuple[str, FieldMap, AerialTruth]) -> 
     assert abs(turn) < 3.0
 
 
-def test_the_robot_does_not_block_planning_where_it_stands(
-    case: tuple[str, FieldMap, AerialTruth],
-) -> None:
-    _name, fmap, truth = case
-    if truth.robot is None:
-        pytest.skip("no robot in this scene")
+@pytest.mark.parametrize("name", sorted(n for n, s in SCENES.items() if s.robot is not None))
+def test_the_robot_does_not_block_planning_where_it_stands(name: str) -> None:
+    image, truth = render_aerial(SCENES[name])
+    fmap = build_field_map(image)
     cell = fmap.cell_at_mm(truth.robot.x_mm, truth.robot.y_mm)
     assert fmap.navigable[cell]
     labels = components(fmap.navigable)
