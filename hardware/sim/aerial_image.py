@@ -351,7 +351,11 @@ def _draw_marker(canvas: _Canvas, scene: AerialScene, pose: Pose) -> None:
     reach = math.ceil(side_mm / canvas.mpp) + 2
     x0, y0 = int(centre[0]) - reach, int(centre[1]) - reach
     x0c, y0c = max(0, x0), max(0, y0)
-    roi = canvas.img[y0c : int(centre[1]) + reach, x0c : int(centre[0]) + reach]
+    x1c = min(canvas.img.shape[1], int(centre[0]) + reach)
+    y1c = min(canvas.img.shape[0], int(centre[1]) + reach)
+    if x1c <= x0c or y1c <= y0c:
+        return  # off the drawn ground
+    roi = canvas.img[y0c:y1c, x0c:x1c]
     m = np.column_stack([lin, off - np.array([x0c, y0c])])
     cv2.warpAffine(
         patch,

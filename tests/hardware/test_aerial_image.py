@@ -175,3 +175,13 @@ def test_fast_enough_for_a_live_camera() -> None:
         times.append(time.perf_counter() - t0)
     # Target ~0.1 s at 1280 x 960; generous for a shared, noisy machine.
     assert statistics.median(times) < 0.4, times
+
+
+def test_robot_off_the_field_or_the_drawn_ground() -> None:
+    plain, _truth = render_aerial(BASE)
+    for pose in (Pose(-5000.0, 0.0, 0.0), Pose(2600.0, 2200.0, 45.0)):
+        image, truth = render_aerial(paper_scene(robot=pose))
+        assert truth.robot == pose
+        assert np.array_equal(image, plain)  # nothing of it is in view
+    image, _truth = render_aerial(paper_scene(robot=Pose(-300.0, 800.0, 0.0)))
+    assert not np.array_equal(image, plain)  # on the ground beside the field: drawn
