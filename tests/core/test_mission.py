@@ -7,12 +7,15 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_engine_fixtures import DOCK, bfs_moves, dock_pose, make_field
 
 from core.errors import PlanError
 from core.grid import Pose
 from core.mission import (
     NO_FRAME,
+    ON_CENTRE_MM,
     Stop,
     ViewpointValue,
     cell_ahead,
@@ -22,7 +25,7 @@ from core.mission import (
     plan_leg,
     plan_trip,
 )
-from core.motion import Rotate, normalize_deg, replay
+from core.motion import Forward, Rotate, normalize_deg, replay
 
 
 def _min_pairwise(cells) -> float:
@@ -261,3 +264,41 @@ def test_report_payload_is_one_short_parseable_line() -> None:
     payload = report_payload(long_id)
     assert len(payload) <= MAX_REPORT_BYTES and payload.isascii()
     assert payload.split()[-5:] == [b"false-alarm", b"30.0", b"30.0", b"30.0", b"1.0"]
+
+
+FIELD = make_field()
+FREE = [tuple(map(int, c)) for c in np.argwhere(FIELD.navigable)]
+
+
+@settings(max_examples=40)
+@given(
+    start=st.sampled_from(FREE),
+    goal=st.sampled_from(FREE),
+    heading=st.floats(-179.9, 180.0),
+    dx=st.floats(-20.0, 20.0),
+    dy=st.floats(-20.0, 20.0),
+    face=st.one_of(st.none(), st.floats(-179.9, 180.0)),
+)
+def test_any_leg_replays_onto_its_stop_over_the_path_only(start, goal, heading, dx, dy, face):
+    x, y = FIELD.cell_center_mm(start)
+    pose = Pose(x + dx, y + dy, heading)
+    leg = plan_leg(FIELD, pose, Stop(goal, None, face), max_leg_mm=500.0)
+    end = replay(pose, list(leg.commands))
+    gx, gy = FIELD.cell_center_mm(goal)
+    # An offset within ON_CENTRE_MM is not worth a move: it is carried to the goal unchanged.
+    off = math.hypot(dx, dy)
+    carried = (dx, dy) if off <= ON_CENTRE_MM else (0.0, 0.0)
+    assert math.hypot(end.x_mm - gx - carried[0], end.y_mm - gy - carried[1]) < 1e-6
+    if face is not None:
+        assert abs(normalize_deg(end.heading_deg - face)) < 0.5
+    # Every straight move stays on navigable cells (sampled densely along it).
+    here = pose
+    for cmd in leg.commands:
+        nxt = replay(here, [cmd])
+        for t in np.linspace(0.0, 1.0, 12):
+            px = here.x_mm + t * (nxt.x_mm - here.x_mm) - carried[0]
+            py = here.y_mm + t * (nxt.y_mm - here.y_mm) - carried[1]
+            assert FIELD.navigable[FIELD.cell_at_mm(px, py)], (cmd, px, py)
+        if isinstance(cmd, Forward):
+            assert 0 < cmd.mm <= 500.0 + 1e-9
+        here = nxt
