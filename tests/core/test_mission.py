@@ -14,6 +14,7 @@ from test_engine_fixtures import DOCK, bfs_moves, dock_pose, make_field
 from core.errors import PlanError
 from core.grid import Pose
 from core.mission import (
+    MIN_TURN_DEG,
     NO_FRAME,
     ON_CENTRE_MM,
     Stop,
@@ -288,7 +289,9 @@ def test_any_leg_replays_onto_its_stop_over_the_path_only(start, goal, heading, 
     # An offset within ON_CENTRE_MM is not worth a move: it is carried to the goal unchanged.
     off = math.hypot(dx, dy)
     carried = (dx, dy) if off <= ON_CENTRE_MM else (0.0, 0.0)
-    assert math.hypot(end.x_mm - gx - carried[0], end.y_mm - gy - carried[1]) < 1e-6
+    # A turn under MIN_TURN_DEG towards the centre is skipped: off x sin(0.5 deg) at most.
+    slack = off * math.sin(math.radians(MIN_TURN_DEG)) if off > ON_CENTRE_MM else 0.0
+    assert math.hypot(end.x_mm - gx - carried[0], end.y_mm - gy - carried[1]) <= slack + 1e-6
     if face is not None:
         assert abs(normalize_deg(end.heading_deg - face)) < 0.5
     # Every straight move stays on navigable cells (sampled densely along it).
