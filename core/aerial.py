@@ -214,7 +214,14 @@ def find_field_quad(value: np.ndarray, params: AerialParams = AerialParams()) ->
     four-sided taped region is in view.
     """
     value = cv2.GaussianBlur(value, (5, 5), 0)
-    ratio = _ratio_to_local_white(value)
+    # Which region is the field is decided on a half-size copy (four times fewer
+    # pixels to label); where its edges are, on `value` itself.
+    half = 2 if max(value.shape[:2]) > 1000 else 1
+    topo = value
+    if half > 1:
+        h, w = value.shape[:2]
+        topo = cv2.resize(value, (w // half, h // half), interpolation=cv2.INTER_AREA)
+    ratio = _ratio_to_local_white(topo)
     # Two readings of "dark": the configured one, and a stricter one under which dark
     # (wet) soil next to bright path is not taken for tape. The stricter one wins
     # only when it finds a clearly bigger field: then the configured one took soil
@@ -229,6 +236,7 @@ def find_field_quad(value: np.ndarray, params: AerialParams = AerialParams()) ->
             if area > best_area * 1.25:
                 best, best_area = quad, area
     if best is not None:
+        best = (best + 0.5) * half - 0.5
         edges = _edge_quad(value, best)
         return edges if edges is not None else best
     raise FieldNotFoundError(
