@@ -5,12 +5,16 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
+import cv2
+import numpy as np
 from rich.console import Console
 
 from console.maprender import render_map
 from console.output import print_json
-from core.aerial import AerialParams, analyse_field
+from core.aerial import AerialAnalysis, AerialParams, analyse_field
+from core.errors import InputError
 from core.grid import FieldMap, field_map_to_dict
 from core.imageio import read_image
 
@@ -147,8 +151,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "subfields and robot (ASCII render and summary, or --json).",
     )
     add_aerial_options(p)
+    p.add_argument(
+        "--save-images",
+        metavar="DIR",
+        default=None,
+        help="write what the map was built from: the photo with the field outlined, "
+        "the rectified field and its path mask (PNG files in DIR)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(run=run)
+
+
+def save_images(directory: str, image: np.ndarray, analysis: AerialAnalysis) -> None:
+    """outline.jpg, rectified.png and path.png in `directory` (created when missing)."""
+    out = Path(directory)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create the directory ({exc.strerror})") from None
+    outline = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    corners = analysis.map.corners_px
+    if corners is not None:
+        width = max(2, round(max(image.shape[:2]) / 500))
+        pts = np.round(corners).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(outline, [pts], True, (0, 0, 255), width, cv2.LINE_AA)
+        cv2.circle(outline, (int(pts[0, 0, 0]), int(pts[0, 0, 1])), 4 * width, (0, 255, 255), -1)
+    for name, picture in (
+        ("outline.jpg", outline),
+        ("rectified.png", analysis.rectified),
+        ("path.png", analysis.white),
+    ):
+        if not cv2.imwrite(str(out / name), picture):
+            raise InputError(f"{out / name}: cannot write the image")
 
 
 def summary(fmap: FieldMap, robot_source: str | None) -> str:
@@ -183,6 +217,8 @@ def run(args: argparse.Namespace) -> int:
     image = read_image(args.image)
     analysis = analyse_field(image, params)
     fmap = analysis.map
+    if args.save_images is not None:
+        save_images(args.save_images, image, analysis)
     if args.json:
         print_json(field_map_to_dict(fmap))
         return 0

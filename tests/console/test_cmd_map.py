@@ -109,6 +109,35 @@ def test_dock_pose_without_marker(tmp_path: Path) -> None:
     assert "dock: (29, 20)" in docked.stdout
 
 
+def test_save_images(photo: tuple[Path, object], tmp_path: Path) -> None:
+    path, truth = photo
+    out = tmp_path / "debug" / "map"
+    result = run_cli(str(path), "--save-images", str(out))
+    assert result.returncode == 0, result.stderr
+    rectified = cv2.imread(str(out / "rectified.png"), cv2.IMREAD_UNCHANGED)
+    mask = cv2.imread(str(out / "path.png"), cv2.IMREAD_UNCHANGED)
+    outline = cv2.imread(str(out / "outline.jpg"))
+    assert rectified.shape == mask.shape == (320, 400)  # 2000 x 1600 mm at 5 mm/px
+    assert outline.shape == cv2.imread(str(path)).shape
+    # The path mask agrees with the true path, away from its edges.
+    true_path = truth.path_mask(5.0)
+    core = truth.clearance_mm(np.array([[1360.0, 380.0], [640.0, 1220.0]]))
+    assert (core > 50).all()
+    assert mask[380 // 5, 1360 // 5] == 255 and mask[1220 // 5, 640 // 5] == 255
+    assert ((mask > 0) == true_path).mean() > 0.97
+    # The outline is drawn in red along the true field edge.
+    x, y = ((truth.corners_px[0] + truth.corners_px[1]) / 2).round().astype(int)
+    b, g, r = outline[y, x].astype(int)
+    assert r > 150 and g < 100 and b < 100
+
+
+def test_save_images_to_an_impossible_directory(photo: tuple[Path, object], tmp_path: Path) -> None:
+    path, _truth = photo
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    one_line_error(run_cli(str(path), "--save-images", str(blocker / "sub")), 2, "cannot")
+
+
 def test_other_field_size(tmp_path: Path) -> None:
     image, _truth = render_aerial(paper_scene(field_mm=(3000.0, 1200.0), zoom=0.75))
     path = tmp_path / "wide.png"
