@@ -232,7 +232,8 @@ class _Mission:
     kind: MissionKind = "inspect"
     state: str = "queued"
     reason: str | None = None
-    quick: bool = False
+    quick: set[str] = field(default_factory=set)
+    """Subfields asked for in quick mode (one viewpoint)."""
     leg: int = 0
     legs: int = 0
     leg_paths: list[tuple[Cell, ...]] = field(default_factory=list)
@@ -947,7 +948,8 @@ class Engine:
             if waiting is not None:
                 # Several subfields waiting are visited in one trip.
                 waiting.subfields.extend(fresh)
-                waiting.quick = waiting.quick or bool(quick)
+                if quick:
+                    waiting.quick.update(fresh)
                 self._store_call("set_mission_subfields", waiting.id, list(waiting.subfields))
                 self._publish(
                     MissionEvent(self._clock.now(), waiting.id, "queued", tuple(waiting.subfields)),
@@ -955,18 +957,22 @@ class Engine:
                 )
                 target = waiting.id
             else:
-                target = self._new_mission(fresh, quick=bool(quick)).id
+                target = self._new_mission(fresh, quick=set(fresh) if quick else set()).id
         return target, merged
 
     def _new_mission(
-        self, subfields: list[str], *, kind: MissionKind = "inspect", quick: bool = False
+        self,
+        subfields: list[str],
+        *,
+        kind: MissionKind = "inspect",
+        quick: set[str] | None = None,
     ) -> _Mission:
         now = self._clock.now()
         mid = self._store_call("create_mission", list(subfields), now)
         if mid is None:  # no store, or it failed: number missions ourselves, never reusing one
             self._local_ids = max([self._local_ids, *self._missions]) + 1
             mid = self._local_ids
-        m = _Mission(int(mid), list(subfields), kind=kind, quick=quick)
+        m = _Mission(int(mid), list(subfields), kind=kind, quick=set(quick or ()))
         self._missions[m.id] = m
         self._queue.append(m.id)
         self._publish(MissionEvent(now, m.id, "queued", tuple(m.subfields)), stored=True)
@@ -1031,7 +1037,8 @@ class Engine:
         grid = self._fmap.navigable.copy()
         fmap = self._fmap
         start = missions.nearest_navigable(grid, self._cell())
-        k = 1 if (m.quick or self.settings.quick) else self.settings.viewpoints
+        full = 1 if self.settings.quick else self.settings.viewpoints
+        k = {sid: 1 if sid in m.quick else full for sid in m.subfields}
         try:
             if start is None:
                 raise PlanError("the robot is not on the map")

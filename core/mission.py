@@ -145,29 +145,33 @@ def plan_trip(
     start: Cell,
     subfields: Sequence[str],
     *,
-    per_subfield: int = 3,
+    per_subfield: int | Mapping[str, int] = 3,
     navigable: np.ndarray | None = None,
     connectivity: int = 8,
     dock: Cell | None = None,
 ) -> Trip:
     """The stops visiting each subfield's viewpoints, subfields in shortest order, then the dock.
 
-    `navigable` overrides the map's grid (cells found blocked on this trip). With
-    `per_subfield` 1 (quick mode) the trip's planner picks each subfield's nearest
-    viewpoint; otherwise the viewpoints are spread (`choose_viewpoints`) and the entry
-    into each subfield is the one the trip order finds shortest, the rest follow nearest first.
+    `navigable` overrides the map's grid (cells found blocked on this trip).
+    `per_subfield` is one count for all, or a count per subfield id. With 1 (quick mode)
+    the trip's planner picks the subfield's nearest viewpoint; otherwise the viewpoints
+    are spread (`choose_viewpoints`) and the entry into the subfield is the one the trip
+    order finds shortest, the rest follow nearest first.
     """
     grid = fmap.navigable if navigable is None else navigable
     dist = planner.distance_field(grid, start, connectivity)
     reachable = dist >= 0
     chosen: dict[str, tuple[Cell, ...]] = {}
+    counts: dict[str, int] = {}
     unreachable: list[str] = []
     for sid in dict.fromkeys(subfields):
         sub = fmap.subfield(sid)
-        if per_subfield <= 1:
+        k = per_subfield if isinstance(per_subfield, int) else per_subfield.get(sid, 3)
+        counts[sid] = k
+        if k <= 1:
             vps = tuple(v for v in map(_cell, sub.viewpoints) if reachable[v])
         else:
-            vps = choose_viewpoints(sub, per_subfield, allowed=reachable)
+            vps = choose_viewpoints(sub, k, allowed=reachable)
         if vps:
             chosen[sid] = vps
         else:
@@ -180,7 +184,7 @@ def plan_trip(
         order = planner.order_trip(grid, start, chosen, connectivity, return_to=home)
         for sid, entry in order:
             sub = fmap.subfield(sid)
-            cells = [entry] if per_subfield <= 1 else _tour_from(grid, entry, chosen[sid])
+            cells = [entry] if counts[sid] <= 1 else _tour_from(grid, entry, chosen[sid])
             stops.extend(Stop(c, sid, face_heading(fmap, sub, c)) for c in cells)
     stops.append(Stop(home))
     return Trip(tuple(stops), tuple(unreachable))

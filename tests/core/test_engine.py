@@ -640,3 +640,15 @@ async def test_a_silent_robot_is_noticed_while_idle() -> None:
     await rig.settle(6.0)
     assert rig.kinds("link", link="robot", state="up")
     await rig.engine.stop()
+
+
+async def test_quick_and_full_requests_merged_keep_their_own_viewpoint_counts() -> None:
+    rig = await make_rig(None, settings=EngineSettings(alarm=POLICY, auto_dispatch=False))
+    await rig.engine.handle({"cmd": "inspect", "subfield": "S4", "quick": True})
+    await rig.robot.moving.wait()
+    await rig.engine.handle({"cmd": "inspect", "subfield": "S1", "quick": True})
+    await rig.engine.handle({"cmd": "inspect", "subfield": "S3"})  # joins the waiting one
+    await wait_for(lambda: at_dock(rig) and len(rig.kinds("inspection")) == 3, rig.clock)
+    counts = {e["subfield"]: len(e["viewpoints"]) for e in rig.kinds("inspection")}
+    assert counts == {"S4": 1, "S1": 1, "S3": 3}
+    await rig.engine.stop()
