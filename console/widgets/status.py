@@ -16,18 +16,24 @@ def clock_text(now_s: float | None) -> str:
 
 
 def status_text(connected: bool, target: str, now_s: float | None, attempt: int = 0) -> Text:
-    """The line's text: `fieldwatch · <target> · engine HH:MM:SS`, or the loss banner."""
+    """The line's text: `fieldwatch · engine HH:MM:SS UTC · <target>`, or the loss banner."""
+    # One line, cropped at the end: what matters most comes first.
     if not connected:
         tries = f" (attempt {attempt})" if attempt > 1 else ""
-        return Text(f" service unavailable — reconnecting{tries} · {target} ", style="bold")
-    return Text(f" fieldwatch · {target} · engine {clock_text(now_s)} UTC ")
+        text = f" service unavailable — reconnecting{tries} · {target}"
+        return Text(text, style="bold", no_wrap=True, overflow="ellipsis")
+    text = f" fieldwatch · engine {clock_text(now_s)} UTC · {target}"
+    return Text(text, no_wrap=True, overflow="ellipsis")
 
 
 class StatusLine(Static):
     """One line at the top; turns red with the loss banner while disconnected."""
 
     DEFAULT_CSS = """
-    StatusLine { height: 1; background: $primary-background; color: $text; }
+    StatusLine {
+        height: 1; background: $primary-background; color: $text;
+        text-wrap: nowrap; text-overflow: ellipsis;
+    }
     StatusLine.lost { background: red; color: white; text-style: bold; }
     """
 

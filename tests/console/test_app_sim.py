@@ -1,0 +1,158 @@
+"""The console on the simulated field: the real engine, drivers and twins over pseudo-terminals.
+
+In-process (`fieldwatch console`) and attached to a control socket (`--attach`), as an
+operator would use it: the keyboard only, and checks on what the widgets show.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from conftest import screen_lines, screen_text
+from textual.pilot import Pilot
+
+from console.app import ConsoleOptions, FieldwatchApp
+from console.compose import System, build_simulated
+from console.engine_client import InProcessClient
+from console.screens.history import HistoryScreen
+from console.service import Service
+from console.socket_client import SocketClient
+from console.widgets.field_map import FieldMapPanel
+from console.widgets.robot import RobotPanel
+from console.widgets.sensors import SensorsTable
+
+SPEED = 25.0
+ARROWS = "→↗↑↖←↙↓↘"
+
+
+MOVING = ("driving", "inspecting", "returning")
+
+
+def simulated(speed: float = SPEED) -> System:
+    return build_simulated(speed, store=False, settings={"auto_dispatch": False, "viewpoints": 1})
+
+
+async def until(pilot: Pilot, cond: Callable[[], object], timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, "condition not met in time"
+        await pilot.pause(0.05)
+
+
+def row(app: FieldwatchApp, sid: str) -> str:
+    table = app.query_one(SensorsTable)
+    return table.row_text(sid) if sid in table._cells else ""
+
+
+def grid(app: FieldwatchApp) -> list[str]:
+    panel = app.query_one(FieldMapPanel)
+    return [line[:: panel.cell_chars] for line in panel.grid.plain.split("\n")]
+
+
+def robot_at(app: FieldwatchApp) -> tuple[int, int] | None:
+    cells = [
+        (r, c) for r, line in enumerate(grid(app)) for c, ch in enumerate(line) if ch in ARROWS
+    ]
+    return cells[0] if len(cells) == 1 else None
+
+
+def robot_text(app: FieldwatchApp) -> str:
+    return str(app.query_one(RobotPanel).render())
+
+
+async def test_in_process_inspection_on_the_simulated_field() -> None:
+    system = simulated()
+    world = system.world
+    assert world is not None
+    sid = world.subfields[1]
+    world.set_moisture(sid, 11.0)  # the whole subfield is dry: the robot must confirm it
+    app = FieldwatchApp(
+        lambda: InProcessClient(system.engine),
+        ConsoleOptions(target="simulated field", tick_s=0.05),
+        engine=system,
+    )
+    async with app.run_test(size=(100, 32)) as pilot:
+        await until(pilot, lambda: " dry " in row(app, sid))
+        start = robot_at(app)
+        assert start is not None
+        keys = list(app.query_one(SensorsTable)._keys)
+        await pilot.press(*["down"] * keys.index(sid), "i")
+        await until(pilot, lambda: any("*" in line for line in grid(app)))
+        assert f"{sid}" in robot_text(app) and "leg " in robot_text(app)
+        # The robot is seen leaving the dock along the marked path.
+        await until(pilot, lambda: robot_at(app) not in (None, start))
+        await until(pilot, lambda: "confirmed" in row(app, sid), timeout=90)
+        value = float(row(app, sid).split("confirmed")[1].split("%")[0])
+        truth = world.subfield_mean(sid)
+        assert abs(value - truth) < 6.0, (value, truth)
+        await pilot.press("h")
+        await until(pilot, lambda: isinstance(app.screen, HistoryScreen) and app.screen.results)
+        assert sid in screen_text(app) and "confirmed" in screen_text(app)
+        await pilot.press("escape", "q")
+    # Quitting the in-process console stopped its engine.
+    assert not system.engine._started
+
+
+@pytest.fixture
+def sock(tmp_path: Path) -> Path:
+    return tmp_path / "fw.sock"
+
+
+async def serve(path: Path) -> tuple[System, Service]:
+    # Slower than the in-process test: the mission must still be running when it quits.
+    system = simulated(speed=8.0)
+    await system.start()
+    return system, await Service(system.engine, path).start()
+
+
+async def test_attached_console_survives_the_service_restarting(sock: Path) -> None:
+    system, service = await serve(sock)
+    app = FieldwatchApp(
+        lambda: SocketClient(sock),
+        ConsoleOptions(target=f"attached to {sock}", tick_s=0.05, retry_s=0.2),
+    )
+    try:
+        async with app.run_test(size=(80, 24)) as pilot:
+            await until(pilot, lambda: app.connected and row(app, "S1"))
+            assert f"attached to {str(sock)[:20]}" in screen_lines(app)[0]
+            # The service goes away (stopped, engine and all): the console says so.
+            await service.stop()
+            await system.close()
+            await until(pilot, lambda: "service unavailable" in screen_lines(app)[0])
+            assert not app.connected
+            # A new service on the same socket: the console finds it and shows its state.
+            system, service = await serve(sock)
+            await until(
+                pilot,
+                lambda: app.connected and "service unavailable" not in screen_lines(app)[0],
+                timeout=30,
+            )
+            await until(pilot, lambda: " ok " in row(app, "S1"))
+            # Commands reach the new engine: auto-dispatch (off here) on, shown in the panel.
+            assert "auto off" in robot_text(app)
+            await pilot.press("t")
+            await until(pilot, lambda: "auto on" in robot_text(app))
+            assert system.engine.auto_dispatch is True
+            # Send the robot, then quit the console mid-mission: the mission goes on.
+            await pilot.press("i")
+            await until(pilot, lambda: system.engine.robot_state in MOVING)
+            assert system.engine.snapshot_message()["missions"][-1]["state"] == "running"
+            await pilot.press("q")
+        assert system.engine._started and service.clients == 0
+        # The mission the console started runs to its end, unaffected by the console leaving.
+        deadline = time.monotonic() + 60
+        while True:
+            missions = system.engine.snapshot_message()["missions"]
+            states = [m["state"] for m in missions]
+            if states and states[-1] not in ("queued", "running"):
+                break
+            assert time.monotonic() < deadline, states
+            await asyncio.sleep(0.1)
+        assert states[-1] == "done", missions
+    finally:
+        await service.stop()
+        await system.close()
