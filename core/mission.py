@@ -184,7 +184,9 @@ def plan_trip(
         order = planner.order_trip(grid, start, chosen, connectivity, return_to=home)
         for sid, entry in order:
             sub = fmap.subfield(sid)
-            cells = [entry] if counts[sid] <= 1 else _tour_from(grid, entry, chosen[sid])
+            cells = (
+                [entry] if counts[sid] <= 1 else _tour_from(grid, entry, chosen[sid], connectivity)
+            )
             stops.extend(Stop(c, sid, face_heading(fmap, sub, c)) for c in cells)
     stops.append(Stop(home))
     return Trip(tuple(stops), tuple(unreachable))
@@ -194,12 +196,14 @@ def _cell(v: Sequence[int]) -> Cell:
     return (int(v[0]), int(v[1]))
 
 
-def _tour_from(grid: np.ndarray, entry: Cell, cells: Sequence[Cell]) -> list[Cell]:
+def _tour_from(
+    grid: np.ndarray, entry: Cell, cells: Sequence[Cell], connectivity: int = 8
+) -> list[Cell]:
     """`entry` first, then the others nearest-first by driving distance."""
     tour = [entry]
     rest = [c for c in cells if c != entry]
     while rest:
-        d = planner.distance_field(grid, tour[-1])
+        d = planner.distance_field(grid, tour[-1], connectivity)
         rest.sort(key=lambda c: (int(d[c]) if d[c] >= 0 else 1 << 30, c))
         tour.append(rest.pop(0))
     return tour
