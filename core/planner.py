@@ -22,9 +22,9 @@ from core.errors import PlanError
 from core.grid import Cell, FieldMap
 from core.motion import Command, path_to_commands
 
-# Direction k is (dr, dc); orthogonal first. Bit 0 of the BFS state byte means
-# "navigable and not reached yet"; bit k+1 (k = 4..7) means "and the diagonal step
-# into this cell along direction k does not cut a corner".
+# Direction k is (dr, dc); orthogonal first. Bit 0 of a cell's BFS state byte means
+# "navigable and not reached yet"; bit k-3 (k = 4..7) means "and the diagonal step
+# into this cell along direction k does not cut a corner". Reaching a cell zeroes it.
 _DIRS: tuple[tuple[int, int], ...] = (
     (-1, 0),
     (1, 0),
@@ -35,10 +35,9 @@ _DIRS: tuple[tuple[int, int], ...] = (
     (1, -1),
     (1, 1),
 )
-_UNSEEN = np.uint8(1)
 # Below this many frontier cells one batched step (fewer numpy calls) beats a step
 # per direction; above it the per-direction steps avoid a de-duplication pass.
-_SMALL_FRONTIER = 2048
+_SMALL_FRONTIER = 512
 
 
 def _check_connectivity(connectivity: int) -> int:
@@ -142,6 +141,8 @@ def _bfs(padded: _Padded, sources: np.ndarray) -> np.ndarray:
     offsets, masks = padded.offsets, padded.masks
     pairs = list(zip(offsets.tolist(), masks.tolist(), strict=True))
     mark = np.empty(state.size, np.int32)
+    corridor = _Corridor(padded)
+    prev = front
     d = 0
     while front.size:
         d += 1
@@ -156,7 +157,7 @@ def _bfs(padded: _Padded, sources: np.ndarray) -> np.ndarray:
                 mark[cand] = pos
                 cand = cand[mark[cand] == pos]
             state[cand] = 0
-            front = cand
+            prev, front = front, cand
         else:
             # Marking each direction's cells reached before the next direction looks
             # keeps the new frontier free of duplicates without a separate pass.
@@ -166,9 +167,89 @@ def _bfs(padded: _Padded, sources: np.ndarray) -> np.ndarray:
                 cand = cand[(state[cand] & mask) != 0]
                 state[cand] = 0
                 parts.append(cand)
-            front = np.concatenate(parts)
+            prev, front = front, np.concatenate(parts)
         dist[front] = d
+        if 0 < front.size == prev.size and front.size <= _CORRIDOR_FRONTIER:
+            jumped = corridor.jump(front, prev, state, dist, d)
+            if jumped:
+                d += jumped
+                prev, front = front + (jumped - 1) * corridor.step, front + jumped * corridor.step
     return dist
+
+
+# A frontier this small that moved by one whole step is checked for a straight corridor.
+_CORRIDOR_FRONTIER = 256
+
+
+class _Corridor:
+    """Skips BFS layers along straight corridors of constant cross-section.
+
+    When the whole frontier F is the previous one moved by one grid step v, and around F
+    the only navigable cells are F - v, F and F + v (walls on both sides), then the next
+    layers are F + v, F + 2v, ... for as long as the navigable pattern around F repeats
+    along v and the cells ahead are unreached: each layer's only unreached neighbours
+    are the next copy, reachable by the same moves. Those layers are written in one
+    vectorised step instead of one numpy round per layer; the result is identical.
+    """
+
+    def __init__(self, padded: _Padded) -> None:
+        self._padded = padded
+        self._free: np.ndarray | None = None
+        self._ring = np.array(
+            [dr * padded.width + dc for dr in (-1, 0, 1) for dc in (-1, 0, 1)], np.intp
+        )
+        self._steps = {int(o): k for k, o in enumerate(padded.offsets.tolist())}
+        self.step = 0
+
+    def _free_cells(self) -> np.ndarray:
+        if self._free is None:
+            self._free = (self._padded.state & 1).astype(bool)
+        return self._free
+
+    def jump(
+        self, front: np.ndarray, prev: np.ndarray, state: np.ndarray, dist: np.ndarray, d: int
+    ) -> int:
+        """Layers written beyond layer d (the frontier `front`); 0 when not a corridor."""
+        f, p = np.sort(front), np.sort(prev)
+        v = int(f[0] - p[0])
+        if v not in self._steps or not np.array_equal(f - p, np.full(f.size, v)):
+            return 0
+        free = self._free_cells()
+        width = self._padded.width
+        k = self._steps[v]
+        dr, dc = _DIRS[k]
+        if dr and dc and not (free[f + dr * width].all() and free[f + dc].all()):
+            return 0  # a diagonal translation needs its side cells free to repeat
+        around = np.unique((f[:, None] + self._ring).ravel())
+        pattern = free[around]
+        strip = np.concatenate([f - v, f, f + v])
+        if not np.isin(around[pattern], strip).all():
+            return 0  # a side opening: the BFS would spread, not translate
+        # How far the pattern can be moved before leaving the padded array.
+        n = free.size
+        room = (n - 1 - int(around[-1])) // v if v > 0 else int(around[0]) // -v
+        side = ~np.isin(around, f)  # cells around F that are not F itself
+        length, chunk = 0, 64
+        while length < room:
+            js = np.arange(length + 1, min(length + chunk, room) + 1, dtype=np.intp)
+            shifted = around[None, :] + js[:, None] * v
+            # Same navigable pattern, and the cells where F lands not reached yet.
+            good = free[shifted] == pattern
+            good[:, ~side] &= (state[shifted[:, ~side]] & 1) != 0
+            bad = np.flatnonzero(~good.all(axis=1))
+            if bad.size:
+                length += int(bad[0])
+                break
+            length = int(js[-1])
+            chunk = min(chunk * 2, 1024)
+        if length == 0:
+            return 0
+        js = np.arange(1, length + 1, dtype=np.intp)
+        cells = f[None, :] + js[:, None] * v
+        state[cells] = 0
+        dist[cells] = d + js[:, None]
+        self.step = v
+        return length
 
 
 def distance_field(navigable: np.ndarray, start: Cell, connectivity: int = 8) -> np.ndarray:
@@ -238,17 +319,19 @@ def _fewest_turns(
     free[1:-1, 1:-1] = grid
     layer_index = np.full(grid.shape, -1, np.int32)
     hdir = _heading_dir(heading_deg)
-    prev_cells = np.array([start])
     prev_cost = np.zeros((1, ndirs), np.int32)
     if hdir is not None:
         prev_cost[:] = 1
         prev_cost[0, hdir] = 0
     layer_index[start] = 0
+    # The route's cells grouped by distance from the start, found once (not per layer).
+    route = np.argwhere(on_route)
+    route = route[np.argsort(from_start[route[:, 0], route[:, 1]], kind="stable")]
+    bounds = np.searchsorted(from_start[route[:, 0], route[:, 1]], np.arange(total + 2))
     choices: list[np.ndarray] = []
-    layers: list[np.ndarray] = [prev_cells]
     big = np.int32(1 << 20)
     for d in range(1, total + 1):
-        cells = np.argwhere(on_route & (from_start == d))
+        cells = route[bounds[d] : bounds[d + 1]]
         layer_index[cells[:, 0], cells[:, 1]] = np.arange(len(cells), dtype=np.int32)
         cost = np.full((len(cells), ndirs), big, np.int32)
         choice = np.zeros((len(cells), ndirs), np.int8)
@@ -272,7 +355,6 @@ def _fewest_turns(
             cost[ok, k] = np.where(keep, straight, turned)
             choice[ok, k] = np.where(keep, np.int8(k), prev_arg[j])
         choices.append(choice)
-        layers.append(cells)
         prev_cost = cost
     # Walk back from the goal's best arrival direction.
     gi = int(layer_index[goal])

@@ -457,3 +457,80 @@ def test_order_trip_unreachable_subfield_named() -> None:
     with pytest.raises(PlanError, match="subfield S2 cannot be reached"):
         planner.order_trip(grid, (0, 0), {"S1": [(0, 2)], "S2": [(3, 7), (4, 8)]})
     assert planner.order_trip(grid, (0, 0), {}) == []
+
+
+# -- straight corridors (the BFS skips their layers in one step) ------------------------
+
+
+def switchback(rows: int, cols: int, lane: int, wall: int) -> np.ndarray:
+    g = np.ones((rows, cols), bool)
+    for i, r in enumerate(range(lane, rows, lane + wall)):
+        g[r : r + wall, :] = False
+        if i % 2 == 0:
+            g[r : r + wall, cols - lane :] = True
+        else:
+            g[r : r + wall, :lane] = True
+    return g
+
+
+def diagonal_corridor(n: int, width: int) -> np.ndarray:
+    r, c = np.indices((n, n))
+    return abs(r - c) <= width
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+@pytest.mark.parametrize(
+    "grid",
+    [
+        switchback(120, 300, 6, 2),
+        switchback(120, 300, 1, 1),
+        switchback(90, 200, 12, 4).T.copy(),
+        diagonal_corridor(150, 1),
+        diagonal_corridor(150, 3),
+    ],
+    ids=["lanes-6", "lanes-1", "columns-12", "diagonal-1", "diagonal-3"],
+)
+def test_corridors_match_reference(grid: np.ndarray, connectivity: int) -> None:
+    for start in [(0, 0), tuple(int(v) for v in np.argwhere(grid)[len(np.argwhere(grid)) // 2])]:
+        np.testing.assert_array_equal(
+            planner.distance_field(grid, start, connectivity),
+            reference_bfs(grid, start, connectivity),
+        )
+
+
+def test_lanes_are_skipped_not_stepped(monkeypatch: pytest.MonkeyPatch) -> None:
+    skipped: list[int] = []
+    jump = planner._Corridor.jump
+
+    def counting(self, *args):
+        layers = jump(self, *args)
+        skipped.append(layers)
+        return layers
+
+    monkeypatch.setattr(planner._Corridor, "jump", counting)
+    grid = switchback(120, 300, 6, 2)
+    dist = planner.distance_field(grid, (0, 0))
+    np.testing.assert_array_equal(dist, reference_bfs(grid, (0, 0), 8))
+    # Most of the ~4000 layers were written by corridor skips, one per lane at least.
+    assert sum(skipped) > 0.8 * dist.max()
+    assert sum(1 for s in skipped if s) >= 15
+
+
+def test_corridor_with_side_openings_and_a_visited_end() -> None:
+    # A long lane with pockets on its sides, a loop that reaches its far end first, and
+    # a start in the middle: every case where a straight front must stop translating.
+    g = np.zeros((40, 400), bool)
+    g[10:14, 5:395] = True  # the lane
+    g[14:20, 100:103] = True  # a pocket below
+    g[4:10, 250] = True  # a one-cell chimney above
+    g[2:4, 5:395] = True  # a parallel lane...
+    g[2:14, 5:8] = True  # ...joined at the near end
+    g[2:14, 392:395] = True  # ...and the far end
+    rng = np.random.default_rng(4)
+    g[10:14, rng.integers(20, 380, 6)] = False  # a few posts in the lane
+    for start in [(11, 6), (12, 200), (3, 390)]:
+        for connectivity in (4, 8):
+            np.testing.assert_array_equal(
+                planner.distance_field(g, start, connectivity),
+                reference_bfs(g, start, connectivity),
+            )
