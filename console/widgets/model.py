@@ -359,6 +359,7 @@ class ConsoleState:
             return
         state = str(m.get("state") or view.state)
         vwc = _num(m.get("vwc_pct"))
+        was_dry = view.alarm or view.state == "dry"
         view.state = state
         view.alarm = state == "dry"
         if state not in ("ok", "dry"):
@@ -369,7 +370,7 @@ class ConsoleState:
         self._dirty.add("map")
         text = {
             "dry": "dry: alarm raised",
-            "ok": "ok: alarm cleared",
+            "ok": "ok: alarm cleared" if was_dry else "ok",
             "stale": "stale: no recent reading",
             "fault": "sensor fault",
         }.get(state, state)
