@@ -81,6 +81,15 @@ async def _serve(args: argparse.Namespace, config, path: Path) -> int:  # type: 
         log.info("no configuration: running on the simulated field at speed %g", args.speed)
         system = build_simulated(args.speed, args.data_dir, seed=args.seed)
     else:
+        real = {"robot", "network", "field", "camera"} - set(config.simulated_devices)
+        if args.speed != 1.0 and real:
+            # The engine's clock runs at --speed: right for twins, wrong for real hardware.
+            log.warning(
+                "--speed %g with real devices (%s): their timeouts run %g times faster too",
+                args.speed,
+                ", ".join(sorted(real)),
+                args.speed,
+            )
         system = build_from_config(config, data_dir=args.data_dir, speed=args.speed)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
