@@ -1,0 +1,63 @@
+"""`fieldwatch serve` on bad input: one line on stderr, exit status 2, nothing left behind."""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import pytest
+
+from console.cli import main
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if line.startswith("fieldwatch")]
+    assert len(errors) == 1 and "Traceback" not in "\n".join(err)
+    return errors[0]
+
+
+def test_bad_speed(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["serve", "--speed", "0"]) == 2
+    assert "--speed" in _one_line_error(capsys)
+
+
+def test_missing_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["serve", "--config", str(tmp_path / "none.toml")]) == 2
+    assert "none.toml" in _one_line_error(capsys)
+
+
+def test_socket_in_a_missing_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sock = tmp_path / "no" / "fw.sock"
+    code = main(
+        ["serve", "--socket", str(sock), "--data-dir", str(tmp_path / "d"), "--speed", "20"]
+    )
+    assert code == 2
+    assert "does not exist" in _one_line_error(capsys)
+    assert not sock.parent.exists()
+
+
+def test_socket_path_that_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "precious"
+    path.write_text("keep me")
+    assert main(["serve", "--socket", str(path), "--data-dir", str(tmp_path / "d")]) == 2
+    assert "not a socket" in _one_line_error(capsys)
+    assert path.read_text() == "keep me"
+
+
+def test_socket_held_by_a_live_listener(capsys: pytest.CaptureFixture[str]) -> None:
+    import tempfile
+
+    d = Path(tempfile.mkdtemp(prefix="fw-"))
+    path = d / "fw.sock"
+    holder = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    holder.bind(str(path))
+    holder.listen(1)
+    try:
+        assert main(["serve", "--socket", str(path), "--data-dir", str(d / "data")]) == 2
+        assert "another fieldwatch service" in _one_line_error(capsys)
+        assert path.exists()  # the live one's socket is left alone
+    finally:
+        holder.close()
