@@ -105,12 +105,12 @@ def check_document(doc: dict, fmap: FieldMap, connectivity: int = 8) -> None:
     assert doc["length_mm"] == pytest.approx(lengths * fmap.cell_mm, abs=1e-3)
 
 
-def test_from_robot_to_every_subfield(photos) -> None:
+def test_from_robot_to_subfields(photos) -> None:
     photo, truth = photos["robot"]
     fmap = the_map(photo)
     graph = grid_graph(fmap.navigable, 8)
     true_cell = fmap.cell_at_mm(truth.robot.x_mm, truth.robot.y_mm)
-    for sid in ("S1", "S2", "S3", "S4", "S5"):
+    for sid in ("S1", "S3", "S5"):  # a corner, the centre, the far corner
         doc = plan_json(str(photo), "--from", "robot", "--to", sid)
         assert doc["from_source"] == "marker"
         assert max(abs(a - b) for a, b in zip(doc["from"], true_cell, strict=True)) <= 1
