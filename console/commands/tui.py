@@ -43,11 +43,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    app = build_app(args)
+    check_args(args)
+    # Before anything is built: a simulated field would start its twins for nothing.
     if not (sys.stdin.isatty() and sys.stdout.isatty()):
         raise FieldwatchError("the console needs a terminal (without one: fieldwatch serve)")
+    app = build_app(args)
     app.run()
     return int(app.return_code or 0)
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Raise InputError for options that do not go together or make no sense."""
+    if args.speed is not None and (args.attach or args.config):
+        raise InputError("--speed is for the built-in simulated field (no --config, --attach)")
+    if args.speed is not None and not args.speed > 0:
+        raise InputError(f"--speed must be a positive number, got {args.speed:g}")
+    if args.config is not None and not Path(args.config).is_file():
+        raise InputError(f"config file not found: {args.config}")
 
 
 def build_app(args: argparse.Namespace) -> FieldwatchApp:
@@ -55,10 +67,7 @@ def build_app(args: argparse.Namespace) -> FieldwatchApp:
     from console.app import ConsoleOptions, FieldwatchApp
     from console.engine_client import InProcessClient
 
-    if args.speed is not None and (args.attach or args.config):
-        raise InputError("--speed is for the built-in simulated field (no --config, --attach)")
-    if args.speed is not None and not args.speed > 0:
-        raise InputError(f"--speed must be a positive number, got {args.speed:g}")
+    check_args(args)
     if args.attach:
         from console.socket_client import SocketClient
 

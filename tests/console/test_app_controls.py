@@ -6,6 +6,8 @@ come back on cue; the end-to-end behaviour on the real engine is in test_app_eng
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -370,3 +372,34 @@ async def test_in_16_colours_the_terminal_palette_is_used_and_states_read_as_wor
         assert "38;5;" not in ansi and "38;2;" not in ansi and "48;5;" not in ansi
         text = screen_text(app)
         assert "S1" in text and "dry" in text and "stale" in text
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "console", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def test_console_command_line_errors_are_one_line() -> None:
+    out = run_cli("console", "--speed", "-2")
+    assert out.returncode == 2 and "--speed must be a positive number" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+    out = run_cli("console", "--attach", "/tmp/x.sock", "--speed", "3")
+    assert out.returncode == 2 and "--speed is for the built-in simulated field" in out.stderr
+    out = run_cli("console", "--config", "/nonexistent/fw.toml")
+    assert out.returncode == 2 and "config file not found" in out.stderr
+    out = run_cli("console", "--config", "a.toml", "--attach", "s.sock")
+    assert out.returncode == 2 and "not allowed with" in out.stderr
+
+
+def test_bare_fieldwatch_is_the_console_and_needs_a_terminal() -> None:
+    out = run_cli()
+    assert out.returncode == 1
+    assert out.stderr.strip() == (
+        "fieldwatch: the console needs a terminal (without one: fieldwatch serve)"
+    )
+    assert "usage" not in out.stdout

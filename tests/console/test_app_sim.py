@@ -21,6 +21,7 @@ from console.engine_client import InProcessClient
 from console.screens.history import HistoryScreen
 from console.service import Service
 from console.socket_client import SocketClient
+from console.widgets.event_log import EventLog
 from console.widgets.field_map import FieldMapPanel
 from console.widgets.robot import RobotPanel
 from console.widgets.sensors import SensorsTable
@@ -156,3 +157,33 @@ async def test_attached_console_survives_the_service_restarting(sock: Path) -> N
     finally:
         await service.stop()
         await system.close()
+
+
+async def test_estop_from_the_keyboard_stops_the_robot_twin() -> None:
+    system = simulated(speed=8.0)
+    world = system.world
+    assert world is not None
+    app = FieldwatchApp(
+        lambda: InProcessClient(system.engine),
+        ConsoleOptions(target="simulated field", tick_s=0.05),
+        engine=system,
+    )
+    async with app.run_test(size=(80, 24)) as pilot:
+        await until(pilot, lambda: app.connected and row(app, "S1"))
+        await pilot.press("i")
+        await until(pilot, lambda: world.firebird.moving is not None)
+        await pilot.press("space")
+        await until(pilot, lambda: "E-STOPPED" in robot_text(app))
+        await until(pilot, lambda: world.firebird.moving is None, timeout=5)
+        stopped_at = world.firebird.true_pose
+        # The twin runs on wall-clock time (x8): a second of it is 8 s of robot time.
+        await pilot.pause(1.0)
+        moved = abs(world.firebird.true_pose.x_mm - stopped_at.x_mm) + abs(
+            world.firebird.true_pose.y_mm - stopped_at.y_mm
+        )
+        assert moved < 1.0 and world.firebird.moving is None
+        log = app.query_one(EventLog).lines_shown
+        assert any("mission #1 (S1) aborted: e-stop" in line for line in log), log
+        await pilot.press("r", "y")
+        await until(pilot, lambda: "E-STOPPED" not in robot_text(app))
+        await pilot.press("q")
