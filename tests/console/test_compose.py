@@ -178,3 +178,31 @@ def test_locate_robot_from_an_aerial_photo() -> None:
         )
     finally:
         world.stop()
+
+
+async def test_the_console_runs_on_the_simulated_system(tmp_path: Path) -> None:
+    """The wiring `fieldwatch console` needs: the app enters the System and quits it."""
+    from console.app import ConsoleOptions, FieldwatchApp
+
+    system = build_simulated(20.0, tmp_path)
+    world = system.world
+    assert world is not None
+    app = FieldwatchApp(
+        lambda: InProcessClient(system.engine),
+        ConsoleOptions(target="simulated field", reconnect=False),
+        engine=system,
+    )
+    async with app.run_test() as pilot:
+        async with asyncio.timeout(WAIT_S):
+            while not (
+                app.connected and any(s.vwc_pct is not None for s in app.state.subfields.values())
+            ):
+                await pilot.pause(0.05)
+        assert set(app.state.subfields) == {"S1", "S2", "S3", "S4", "S5"}
+        assert app.state.links.get("robot") == "up"
+        await pilot.press("q")
+        await pilot.pause(0.2)
+    async with asyncio.timeout(WAIT_S):
+        while world.firebird.plugged:
+            await asyncio.sleep(0.05)
+    assert _rx(world)[-1] == "rx S"  # quitting stopped the robot on the way out
