@@ -348,6 +348,31 @@ _READING_COLUMNS = (
 )
 
 
+_INSERT_READING = f"INSERT INTO readings ({_READING_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?)"
+_INSERT_ALARM = (
+    "INSERT INTO alarms (time, subfield, from_state, to_state, vwc_pct) VALUES (?,?,?,?,?)"
+)
+_INSERT_EVENT = "INSERT INTO events (time, kind, payload) VALUES (?,?,?)"
+
+
+def _alarm_row(change: AlarmChange) -> tuple[Any, ...]:
+    return (
+        float(change.time_s),
+        change.subfield,
+        change.previous,
+        change.state,
+        _num(change.vwc_pct),
+    )
+
+
+def _event_row(kind: str, time: float, payload: dict[str, Any]) -> tuple[Any, ...]:
+    try:
+        text = json.dumps(payload, ensure_ascii=False, allow_nan=False, sort_keys=True)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"event payload is not JSON: {exc}") from None
+    return (float(time), kind, text)
+
+
 def _num(x: float | None) -> float | None:
     """A float for SQLite, with NaN stored as NULL (SQLite would store NaN as NULL anyway,
     but silently; here it is the documented meaning: no value)."""
@@ -553,10 +578,7 @@ class Store:
 
     def add_reading(self, reading: SensorReading) -> int:
         """Store one reading durably; returns its row id."""
-        return self._write(
-            f"INSERT INTO readings ({_READING_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
-            _reading_row(reading),
-        )
+        return self._write(_INSERT_READING, _reading_row(reading))
 
     def add_readings(self, batch: Iterable[SensorReading]) -> int:
         """Store many readings in one transaction (all or none); returns how many."""
@@ -565,10 +587,7 @@ class Store:
             return 0
         with self._tx() as conn:
             try:
-                conn.executemany(
-                    f"INSERT INTO readings ({_READING_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
-                    rows,
-                )
+                conn.executemany(_INSERT_READING, rows)
             except sqlite3.IntegrityError as exc:
                 raise ValueError(f"reading batch rejected, nothing stored: {exc}") from None
             except sqlite3.Error as exc:
@@ -577,16 +596,7 @@ class Store:
 
     def add_alarm(self, change: AlarmChange) -> int:
         """Store one alarm transition (e.g. `ok` -> `dry`); returns its row id."""
-        return self._write(
-            "INSERT INTO alarms (time, subfield, from_state, to_state, vwc_pct) VALUES (?,?,?,?,?)",
-            (
-                float(change.time_s),
-                change.subfield,
-                change.previous,
-                change.state,
-                _num(change.vwc_pct),
-            ),
-        )
+        return self._write(_INSERT_ALARM, _alarm_row(change))
 
     def create_mission(
         self, subfields: Sequence[str], time: float | None = None, state: MissionState = "queued"
@@ -778,13 +788,30 @@ class Store:
 
     def add_event(self, kind: str, time: float, payload: dict[str, Any]) -> int:
         """Store one event; the payload must be JSON-serialisable (no NaN)."""
-        try:
-            text = json.dumps(payload, ensure_ascii=False, allow_nan=False, sort_keys=True)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"event payload is not JSON: {exc}") from None
-        return self._write(
-            "INSERT INTO events (time, kind, payload) VALUES (?,?,?)", (float(time), kind, text)
-        )
+        return self._write(_INSERT_EVENT, _event_row(kind, time, payload))
+
+    def add_batch(
+        self,
+        readings: Sequence[SensorReading],
+        alarms: Sequence[AlarmChange] = (),
+        events: Sequence[tuple[str, float, dict[str, Any]]] = (),
+    ) -> None:
+        """Readings, alarm transitions and events in ONE transaction (one fsync), all or none.
+
+        The engine flushes everything that arrived since its last write this way, so a burst of
+        alarm changes (500 subfields leaving `unknown` at start-up) costs one commit, not 1,000."""
+        reading_rows = [_reading_row(r) for r in readings]
+        alarm_rows = [_alarm_row(a) for a in alarms]
+        event_rows = [_event_row(kind, t, payload) for kind, t, payload in events]
+        with self._tx() as conn:
+            try:
+                conn.executemany(_INSERT_READING, reading_rows)
+                conn.executemany(_INSERT_ALARM, alarm_rows)
+                conn.executemany(_INSERT_EVENT, event_rows)
+            except sqlite3.IntegrityError as exc:
+                raise ValueError(f"batch rejected, nothing stored: {exc}") from None
+            except sqlite3.Error as exc:
+                raise StoreError(f"{self.path}: cannot write ({exc})") from None
 
     def mark_interrupted(self, time: float | None = None) -> list[int]:
         """Missions left queued or running (by a crash) become `interrupted`; their ids.

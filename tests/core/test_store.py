@@ -128,6 +128,29 @@ def test_batch_is_one_transaction_all_or_nothing(store: Store) -> None:
     assert store.add_readings([]) == 0
 
 
+def test_add_batch_writes_readings_alarms_and_events_in_one_commit(store: Store) -> None:
+    statements: list[str] = []
+    store._conn.set_trace_callback(statements.append)
+    change = AlarmChange("S1", "ok", "dry", 5.0, 12.0)
+    store.add_batch(
+        [reading("S1", float(t)) for t in range(5)], [change], [("alarm", 5.0, {"s": "S1"})]
+    )
+    store._conn.set_trace_callback(None)
+    assert [s for s in statements if s.strip().upper() == "COMMIT"] == ["COMMIT"]
+    assert len(store.readings()) == 5
+    assert store.alarms() == [change]
+    assert [e.payload for e in store.events()] == [{"s": "S1"}]
+
+
+def test_add_batch_is_all_or_nothing(store: Store) -> None:
+    not_json = [("alarm", 1.0, {"v": float("nan")})]
+    with pytest.raises(ValueError, match="JSON"):
+        store.add_batch([reading("S1", 1.0)], [AlarmChange("S1", "ok", "dry", 1.0, 9.0)], not_json)
+    with pytest.raises(ValueError, match="nothing stored"):
+        store.add_batch([reading("S1", 2.0), reading(None, 3.0)])  # type: ignore[arg-type]
+    assert store.readings() == [] and store.alarms() == [] and store.events() == []
+
+
 def test_since_is_inclusive_and_ordered_by_time(store: Store) -> None:
     times = [5.0, 1.0, 3.0, 3.0, 9.0]
     store.add_readings([reading("S1", t) for t in times])
