@@ -121,6 +121,12 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
         white[:, field_px[0] :] = 0
 
     navigable = navigable_cells(white, params, (rows, cols))
+    if stand is not None:
+        # Where the robot stands it fits, even when its cell's centre lies nearer the
+        # soil or tape than the robot itself: plans must be able to start there.
+        here = (math.floor(stand.y_mm / params.cell_mm), math.floor(stand.x_mm / params.cell_mm))
+        if 0 <= here[0] < rows and 0 <= here[1] < cols:
+            navigable[here] = True
     soil, subfields = find_subfields(white, navigable, params, field_px)
     dock = _dock(navigable, params)
     if robot is None and params.dock_mm is not None:

@@ -95,7 +95,11 @@ def test_options_change_the_grid(photo: tuple[Path, object]) -> None:
     assert (doc["rows"], doc["cols"], doc["cell_mm"]) == (16, 20, 100)
     assert doc["dock"] == [15, 10]
     strict = json.loads(run_cli(str(path), "--json", "--threshold", "254").stdout)
-    assert set("".join(strict["navigable"])) == {"0"}
+    # Nothing is path any more, except under the robot, which stands where it stands.
+    free = [
+        (r, c) for r, row in enumerate(strict["navigable"]) for c, v in enumerate(row) if v == "1"
+    ]
+    assert free == [tuple(strict["robot"]["cell"])]
 
 
 def test_dock_pose_without_marker(tmp_path: Path) -> None:

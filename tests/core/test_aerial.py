@@ -10,7 +10,7 @@ import pytest
 
 from core.aerial import AerialParams, analyse_field, build_field_map
 from core.errors import FieldNotFoundError, InputError
-from core.grid import FieldMap
+from core.grid import FieldMap, Pose
 from hardware.sim.aerial_image import AerialTruth, paper_scene, pose_on_path, render_aerial
 
 BASE = paper_scene()
@@ -118,9 +118,17 @@ def test_no_navigable_cell_lets_the_robot_touch_soil(
     case: tuple[str, FieldMap, AerialTruth],
 ) -> None:
     _name, fmap, truth = case
-    cells = np.argwhere(fmap.navigable)
+    free = fmap.navigable.copy()
+    if truth.robot is not None:
+        # The robot's own cell is plannable because the robot stands in it (where it
+        # truly fits); its centre may be nearer the soil. Checked separately below.
+        assert fmap.robot is not None
+        free[fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)] = False
+        where = np.array([[truth.robot.x_mm, truth.robot.y_mm]])
+        assert truth.clearance_mm(where)[0] >= truth.robot_mm / 2
+    cells = np.argwhere(free)
     clearance = truth.clearance_mm(_cell_centres_mm(fmap, cells))
-    # 1 mm: the truth is rasterised at 1 mm.
+    # 1 mm: the edge of the true path is sampled every millimetre.
     worst = cells[np.argmin(clearance)]
     assert clearance.min() >= truth.robot_mm / 2 - 1.0, (worst, clearance.min())
 
@@ -176,6 +184,20 @@ def test_the_robot_does_not_block_planning_where_it_stands(name: str) -> None:
     assert fmap.navigable[cell]
     labels = components(fmap.navigable)
     assert labels[cell] == labels[fmap.dock]
+
+
+def test_robot_on_a_cell_corner_next_to_the_tape_can_start_a_plan() -> None:
+    # Near the bottom vertex the robot is 90 mm from the tape (room enough), but the
+    # centre of the cell it stands in is only 75 mm from it: too close for a footprint.
+    pose = Pose(1010.0, 1510.0, 90.0)
+    image, truth = render_aerial(paper_scene(robot=pose, zoom=0.6))
+    assert truth.clearance_mm(np.array([[pose.x_mm, pose.y_mm]]))[0] >= 80
+    fmap = build_field_map(image)
+    cell = fmap.cell_at_mm(pose.x_mm, pose.y_mm)
+    assert truth.clearance_mm(_cell_centres_mm(fmap, np.array([cell])))[0] < 80
+    assert fmap.navigable[cell]
+    labels = components(fmap.navigable)
+    assert (labels == labels[cell]).sum() > 100  # joined to the loop, not an island
 
 
 def test_the_robot_would_block_its_cell_if_it_were_not_recognised() -> None:
