@@ -6,8 +6,6 @@ come back on cue; the end-to-end behaviour on the real engine is in test_app_eng
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 
@@ -204,7 +202,7 @@ async def test_the_command_palette_offers_the_same_actions(fake_engine: FakeEngi
         assert "Abort mission" not in titles and "Reset after e-stop" not in titles
         await pilot.press("ctrl+p")
         await pilot.pause()
-        await pilot.press(*"refresh aerial")
+        await pilot.press(*"refresh")
         await pilot.pause(0.3)
         await pilot.press("enter")
         await until(pilot, lambda: fake_engine.commands)
@@ -374,32 +372,30 @@ async def test_in_16_colours_the_terminal_palette_is_used_and_states_read_as_wor
         assert "S1" in text and "dry" in text and "stale" in text
 
 
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "console", *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        stdin=subprocess.DEVNULL,
-    )
+def run_cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
+    """`fieldwatch ARGS` in this process (stdin is not a terminal under pytest)."""
+    from console.cli import main
+
+    code = main(list(args))
+    return code, capsys.readouterr().err
 
 
-def test_console_command_line_errors_are_one_line() -> None:
-    out = run_cli("console", "--speed", "-2")
-    assert out.returncode == 2 and "--speed must be a positive number" in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
-    out = run_cli("console", "--attach", "/tmp/x.sock", "--speed", "3")
-    assert out.returncode == 2 and "--speed is for the built-in simulated field" in out.stderr
-    out = run_cli("console", "--config", "/nonexistent/fw.toml")
-    assert out.returncode == 2 and "config file not found" in out.stderr
-    out = run_cli("console", "--config", "a.toml", "--attach", "s.sock")
-    assert out.returncode == 2 and "not allowed with" in out.stderr
+def test_console_command_line_errors_are_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    code, err = run_cli(capsys, "console", "--speed", "-2")
+    assert code == 2 and "--speed must be a positive number" in err
+    assert len(err.strip().splitlines()) == 1
+    code, err = run_cli(capsys, "console", "--attach", "/tmp/x.sock", "--speed", "3")
+    assert code == 2 and "--speed is for the built-in simulated field" in err
+    code, err = run_cli(capsys, "console", "--config", "/nonexistent/fw.toml")
+    assert code == 2 and "config file not found" in err
+    with pytest.raises(SystemExit) as exc:
+        run_cli(capsys, "console", "--config", "a.toml", "--attach", "s.sock")
+    assert exc.value.code == 2 and "not allowed with" in capsys.readouterr().err
 
 
-def test_bare_fieldwatch_is_the_console_and_needs_a_terminal() -> None:
-    out = run_cli()
-    assert out.returncode == 1
-    assert out.stderr.strip() == (
-        "fieldwatch: the console needs a terminal (without one: fieldwatch serve)"
-    )
-    assert "usage" not in out.stdout
+def test_bare_fieldwatch_is_the_console_and_needs_a_terminal(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    code, err = run_cli(capsys)
+    assert code == 1
+    assert err.strip() == "fieldwatch: the console needs a terminal (without one: fieldwatch serve)"

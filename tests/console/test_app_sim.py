@@ -26,7 +26,7 @@ from console.widgets.field_map import FieldMapPanel
 from console.widgets.robot import RobotPanel
 from console.widgets.sensors import SensorsTable
 
-SPEED = 25.0
+SPEED = 40.0
 ARROWS = "→↗↑↖←↙↓↘"
 
 
@@ -105,7 +105,7 @@ def sock(tmp_path: Path) -> Path:
 
 async def serve(path: Path) -> tuple[System, Service]:
     # Slower than the in-process test: the mission must still be running when it quits.
-    system = simulated(speed=8.0)
+    system = simulated(speed=15.0)
     await system.start()
     return system, await Service(system.engine, path).start()
 
