@@ -7,6 +7,8 @@ from collections import deque
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from core.aerial import AerialParams, analyse_field, build_field_map
 from core.errors import FieldNotFoundError, InputError
@@ -377,4 +379,59 @@ def test_field_found_in_hard_conditions(overrides: dict) -> None:
         found, true = fmap.soil == k, true_labels == k
         assert (found & true).sum() / (found | true).sum() > 0.9
     cells = np.argwhere(fmap.navigable)
+    assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
+
+
+@settings(max_examples=10)
+@given(
+    zoom=st.floats(0.3, 0.7),
+    rotation=st.floats(-40, 40),
+    tilt=st.floats(0, 35),
+    tilt_axis=st.floats(0, 360),
+    gradient=st.floats(0, 0.6),
+    noise=st.floats(0, 15),
+    jpeg=st.sampled_from([None, 40, 70, 95]),
+    clutter=st.integers(0, 4),
+    seed=st.integers(0, 10**6),
+    robot_at=st.one_of(st.none(), st.floats(0, 1)),
+)
+def test_any_camera_and_light(
+    zoom: float,
+    rotation: float,
+    tilt: float,
+    tilt_axis: float,
+    gradient: float,
+    noise: float,
+    jpeg: int | None,
+    clutter: int,
+    seed: int,
+    robot_at: float | None,
+) -> None:
+    scene = paper_scene(
+        zoom=zoom,
+        rotation_deg=rotation,
+        tilt_deg=tilt,
+        tilt_axis_deg=tilt_axis,
+        light_gradient=gradient,
+        noise_sigma=noise,
+        jpeg_quality=jpeg,
+        clutter=clutter,
+        seed=seed,
+        robot=None if robot_at is None else pose_on_path(BASE, robot_at),
+    )
+    image, truth = render_aerial(scene)
+    c = truth.corners_px
+    assume((c[:, 0] > 60).all() and (c[:, 0] < 1220).all())
+    assume((c[:, 1] > 60).all() and (c[:, 1] < 900).all())  # whole field in view
+    fmap = build_field_map(image)
+    assert np.linalg.norm(fmap.corners_px - c, axis=1).max() < 1.0
+    assert len(fmap.subfields) == 5
+    free = fmap.navigable.copy()
+    if truth.robot is not None:
+        assert fmap.robot is not None
+        assert (
+            math.hypot(fmap.robot.x_mm - truth.robot.x_mm, fmap.robot.y_mm - truth.robot.y_mm) < 6
+        )
+        free[fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)] = False
+    cells = np.argwhere(free)
     assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
