@@ -29,6 +29,16 @@ def _rx(world: SimWorld) -> list[str]:
     return [e.what for e in world.firebird.events() if e.what.startswith("rx ")]
 
 
+def _stopped_last(world: SimWorld) -> bool:
+    """A stop was the robot's last order: no motion command came after the last `S`
+    (a heartbeat ping may still trail it)."""
+    rx = _rx(world)
+    if "rx S" not in rx:
+        return False
+    after = rx[len(rx) - rx[::-1].index("rx S") :]
+    return not any(x.split()[1] in ("F", "B", "L", "R") for x in after)
+
+
 async def _until(client: InProcessClient, pred: Any) -> dict[str, Any]:
     async with asyncio.timeout(WAIT_S):
         async for ev in client.events():
@@ -53,7 +63,7 @@ async def test_simulated_system_stops_the_robot_first_and_last(tmp_path: Path) -
         assert reading["node"] in {s.node for s in system.config.sensors}
     finally:
         await system.close()
-    assert _rx(world)[-1] == "rx S"
+    assert _stopped_last(world)
     assert not world.firebird.plugged and not world.xbee.plugged
     # The history is a real SQLite file in the data directory, and the reading is in it.
     db = tmp_path / "fieldwatch.db"
@@ -205,4 +215,4 @@ async def test_the_console_runs_on_the_simulated_system(tmp_path: Path) -> None:
     async with asyncio.timeout(WAIT_S):
         while world.firebird.plugged:
             await asyncio.sleep(0.05)
-    assert _rx(world)[-1] == "rx S"  # quitting stopped the robot on the way out
+    assert _stopped_last(world)  # quitting stopped the robot on the way out

@@ -487,8 +487,10 @@ async def test_kill_9_mid_mission_and_restart(tmp_path: Path, sock_dir: Path) ->
             assert second.returncode == 0, err.decode(errors="replace")
             assert not sock.exists()
             # SIGTERM: the robot was stopped on the way out.
-            last = [e.what for e in world.firebird.events() if e.what.startswith("rx ")]
-            assert last[-1] == "rx S"
+            rx = [e.what for e in world.firebird.events()[n_before:] if e.what.startswith("rx ")]
+            assert "rx S" in rx
+            tail = rx[len(rx) - rx[::-1].index("rx S") :]
+            assert not any(x.split()[1] in "FBLR" for x in tail)
         finally:
             for p in (first, second):
                 if p is not None and p.poll() is None:
