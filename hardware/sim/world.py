@@ -133,7 +133,8 @@ class SimWorld:
             x, y = fmap.cell_center_mm((round(sub.centroid[0]), round(sub.centroid[1])))
             self._label_of[sub.id] = self._label_at(x, y)
         if sorted(self._label_of.values()) != list(range(1, len(truth.subfield_ids) + 1)):
-            raise RuntimeError(f"the aerial pipeline did not find the field's subfields: {fmap}")
+            found = {sid: label for sid, label in self._label_of.items()}
+            raise RuntimeError(f"the aerial pipeline did not find the field's subfields: {found}")
         self.sensor_mm: dict[str, tuple[float, float]] = {}
         """Where each subfield's sensor is buried (field mm): its region's centroid."""
         for sid, label in self._label_of.items():
