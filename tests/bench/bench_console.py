@@ -206,13 +206,25 @@ async def measure(flowing: bool) -> dict[str, float]:
     }
 
 
+REPEATS = 3
+
+
+def _median(runs: list[dict[str, float]], key: str) -> float:
+    return statistics.median(r[key] for r in runs)
+
+
 def test_console_keypress_latency_and_cpu_under_load() -> None:
-    idle = asyncio.run(measure(flowing=False))
-    busy = asyncio.run(measure(flowing=True))
+    idle_runs, busy_runs = [], []
+    for _ in range(REPEATS):  # interleaved, so load from others on the box hits both alike
+        idle_runs.append(asyncio.run(measure(flowing=False)))
+        busy_runs.append(asyncio.run(measure(flowing=True)))
+    busy = {k: _median(busy_runs, k) for k in busy_runs[0]}
+    idle = {k: _median(idle_runs, k) for k in idle_runs[0]}
     print()
     print(
         f"console, {N_SUBFIELDS} subfields x {RATE_PER_SUBFIELD:.0f} readings/s "
-        f"({busy['events_per_s']:.0f} events/s delivered), {PRESSES} presses"
+        f"({busy['events_per_s']:.0f} events/s delivered); {PRESSES} presses per run, "
+        f"median of {REPEATS} runs"
     )
     print(
         f"  key -> visible on screen  median {busy['latency_ms']:6.1f} ms  "
