@@ -371,3 +371,40 @@ async def test_reconnecting_waits_for_the_service_to_come_back(
         await service.stop()
     assert connections == 2
     assert sleeps[:3] == [0.1, 0.2, 0.4]
+
+
+async def test_console_attached_over_the_socket_comes_back_after_the_service(
+    system: System, sock_dir: Path
+) -> None:
+    """`fieldwatch console --attach`: the real app on SocketClient, the service restarted."""
+    from console.app import ConsoleOptions, FieldwatchApp
+
+    path = sock_dir / "fw.sock"
+    service = Service(system.engine, path)
+    await service.start()
+    app = FieldwatchApp(
+        lambda: SocketClient(path),
+        ConsoleOptions(target=f"attached to {path}", reconnect=True, retry_s=0.1),
+    )
+    try:
+        async with app.run_test() as pilot:
+
+            async def until(cond: Any) -> None:
+                async with asyncio.timeout(WAIT_S):
+                    while not cond():
+                        await pilot.pause(0.05)
+
+            await until(lambda: app.connected)
+            assert set(app.state.subfields) == {"S1", "S2", "S3", "S4", "S5"}
+            await service.stop()
+            await until(lambda: not app.connected)
+            service = Service(system.engine, path)
+            await service.start()
+            await until(lambda: app.connected)
+            # Commands go over the new connection.
+            before = system.engine.auto_dispatch
+            await pilot.press("t")
+            await until(lambda: system.engine.auto_dispatch is not before)
+            await until(lambda: app.state.auto_dispatch is not before)
+    finally:
+        await service.stop()
