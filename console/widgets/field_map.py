@@ -143,8 +143,15 @@ class FieldMapPanel(Static):
             self._set(Text("no field map yet", style="dim"), Text(), 1, None)
             return
         if state.map_version != self._map_version:
-            self._fmap = field_map_from_dict(state.map)
             self._map_version = state.map_version
+            try:
+                self._fmap = field_map_from_dict(state.map)
+            except Exception as exc:  # engine data must never take the console down
+                self._fmap = None
+                self._set(Text(f"field map unreadable: {exc}", style="red"), Text(), 1, None)
+                return
+        if self._fmap is None:
+            return
         cols, rows = max(self.content_size.width, 8), max(self.content_size.height, 4)
         mission = state.mission
         key = (
@@ -157,7 +164,6 @@ class FieldMapPanel(Static):
         )
         if key == self._last_key:
             return
-        assert self._fmap is not None
         args = map_arguments(state)
         # Planning tries several sizes; it is redone only when the room or the legend changes.
         layout_key = (self._map_version, cols, rows, key[-1])

@@ -241,19 +241,31 @@ class ConsoleState:
     # -- applying messages -------------------------------------------------------------
 
     def apply(self, m: Message) -> None:
-        """Apply one snapshot or event; anything else (and anything malformed) is ignored."""
+        """Apply one snapshot or event; anything else (and anything malformed) is ignored.
+
+        A malformed field never takes the console down: the message is noted in the log
+        and whatever it had already changed stays (each field is checked as it is read).
+        """
+        if not isinstance(m, dict):
+            return
         kind = m.get("type")
         t = parse_time(m.get("time"))
-        if t is not None and (self.now_s is None or t > self.now_s):
-            self.now_s = t
-        if kind == "snapshot":
-            self._snapshot(m, t)
-            return
-        if kind != "event":
-            return
-        handler = getattr(self, f"_on_{m.get('kind')}", None)
-        if handler is not None:
-            handler(m, t)
+        try:
+            if t is not None and (self.now_s is None or t > self.now_s):
+                self.now_s = t
+            if kind == "snapshot":
+                self._snapshot(m, t)
+                return
+            if kind != "event":
+                return
+            handler = getattr(self, f"_on_{m.get('kind')}", None)
+            if handler is not None:
+                handler(m, t)
+        except (TypeError, ValueError, KeyError, AttributeError, IndexError) as exc:
+            self._log(t, f"malformed {kind} {m.get('kind') or ''} ignored: {exc}", "warn")
+            # Redraw everything: the message may have changed part of the state.
+            self._dirty |= {"sensors", "map", "robot", "status"}
+            self._rows_rebuilt = True
 
     def _log(self, t: float | None, text: str, level: str = "info") -> None:
         line = LogLine(t, text, level)
@@ -274,6 +286,8 @@ class ConsoleState:
             view.reading_s = t - age if t is not None and age is not None else None
             view.alarm = bool(s.get("alarm"))
             for point in s.get("history") or ():
+                if not isinstance(point, list | tuple) or len(point) < 2:
+                    continue
                 pt, pv = parse_time(point[0]), _num(point[1])
                 if pt is not None and pv is not None:
                     view.history.append((pt, pv))

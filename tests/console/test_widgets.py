@@ -362,3 +362,20 @@ def test_with_room_to_spare_the_legend_keeps_its_symbols_and_the_scale() -> None
     grid, legend, _ = fit_map(fmap, 60, 10, **map_arguments(state_after()))
     assert len(_grid_lines(grid.plain)) == 6  # 12 rows of cells shrunk by 2
     assert "navigable" in legend.plain and "1 char = 2x2 cells of 100 mm" in legend.plain
+
+
+def test_malformed_fields_are_noted_not_fatal() -> None:
+    snap = snapshot()
+    snap["subfields"][0]["history"] = [["2026-06-01T09:00:00Z"], 7]  # points without values
+    snap["robot"]["mission"] = {"id": 2, "path": "nonsense"}
+    snap["missions"] = [{"id": 2, "subfields": 5}]  # not a list of names
+    s = ConsoleState()
+    s.apply(snap)
+    assert cells_text(s, "S1")[1] == "31.2"  # the good parts of the snapshot are there
+    s.apply(event("mission", 3, id=4, state="started", path=[[1, 2, 3]], legs="x"))
+    s.apply(event("inspection", 4, subfield="S1", verdict="confirmed", viewpoints=["bad"]))
+    s.apply(["not", "a", "dict"])  # type: ignore[arg-type]
+    assert any("malformed snapshot" in line.text for line in s.log)
+    # The rest still works: a good event after the bad ones is applied.
+    s.apply(event("reading", 9, subfield="S2", vwc_pct=25.0, sensor_v=2.6, state="ok"))
+    assert cells_text(s, "S2")[1] == "25.0"
