@@ -348,7 +348,11 @@ class FieldwatchApp(App[int]):
             return True if live and robot in STOPPED_STATES else None
         if action == "toggle_auto":
             return True if live and state.auto_dispatch is not None else None
-        if action in ("refresh_map", "history"):
+        if action == "refresh_map":
+            # The engine refuses it mid-mission: a trip plans on the map it started with.
+            busy = state.mission is not None or robot in MOVING_STATES
+            return True if live and not busy else None
+        if action == "history":
             return True if live else None
         return True
 

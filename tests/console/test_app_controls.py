@@ -101,6 +101,7 @@ async def test_actions_that_make_no_sense_are_greyed_out(fake_engine: FakeEngine
         running_mission(fake_engine)
         await until(pilot, lambda: greyed(app, "a") is False)
         assert greyed(app, "d") is False
+        assert greyed(app, "m")  # no map refresh under a running mission
 
 
 async def test_abort_asks_first_and_only_yes_sends_it(fake_engine: FakeEngine) -> None:

@@ -77,6 +77,15 @@ async def test_in_process_inspection_on_the_simulated_field() -> None:
         engine=system,
     )
     async with app.run_test(size=(100, 32)) as pilot:
+        await until(pilot, lambda: app.connected)
+        # A fresh aerial photo through the real pipeline: the map event reaches the log.
+        await pilot.press("m")
+        await until(
+            pilot,
+            lambda: any(
+                "aerial map refreshed" in line for line in app.query_one(EventLog).lines_shown
+            ),
+        )
         await until(pilot, lambda: " dry " in row(app, sid))
         start = robot_at(app)
         assert start is not None
