@@ -42,7 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="run simulated devices N times faster than real time (default 1)",
     )
-    p.add_argument("--seed", type=int, default=0, help="simulated field's random seed")
+    p.add_argument("--seed", type=int, default=0, metavar="K", help="simulated field's random seed")
     p.add_argument(
         "--log-level",
         default="info",
