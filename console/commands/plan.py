@@ -23,14 +23,6 @@ _CELL = re.compile(r"^\s*(-?\d+)\s*,\s*(-?\d+)\s*$")
 _SUBFIELD = re.compile(r"^[sS](\d+)$")
 
 
-def parse_cell(text: str) -> Cell:
-    """`R,C` -> (row, col)."""
-    m = _CELL.match(text)
-    if not m:
-        raise argparse.ArgumentTypeError(f"expected a cell as R,C (e.g. 12,30), got {text!r}")
-    return (int(m.group(1)), int(m.group(2)))
-
-
 def parse_from(text: str) -> Cell | str:
     """`R,C` or `robot`."""
     if text.strip().lower() == "robot":
