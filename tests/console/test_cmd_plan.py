@@ -18,9 +18,34 @@ from core.grid import FieldMap, Pose
 from core.imageio import read_image
 from core.motion import command_from_dict, replay
 from hardware.sim.aerial_image import AerialTruth, paper_scene, pose_on_path, render_aerial
-from tests.core.test_planner import grid_graph, valid_step
 
 REPO = Path(__file__).resolve().parents[2]
+
+
+def grid_graph(grid: np.ndarray, connectivity: int) -> nx.Graph:
+    """The map's move graph built here, independently: a diagonal needs both side cells free."""
+    g = nx.Graph()
+    free = {(int(r), int(c)) for r, c in np.argwhere(grid)}
+    g.add_nodes_from(free)
+    for r, c in free:
+        for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            if (r + dr, c + dc) not in free:
+                continue
+            if dr and dc and connectivity == 4:
+                continue
+            if dr and dc and not {(r + dr, c), (r, c + dc)} <= free:
+                continue
+            g.add_edge((r, c), (r + dr, c + dc))
+    return g
+
+
+def valid_step(grid: np.ndarray, a, b, connectivity: int) -> bool:
+    dr, dc = b[0] - a[0], b[1] - a[1]
+    if max(abs(dr), abs(dc)) != 1 or not grid[a] or not grid[b]:
+        return False
+    if dr and dc:
+        return connectivity == 8 and bool(grid[a[0] + dr, a[1]] and grid[a[0], a[1] + dc])
+    return True
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:

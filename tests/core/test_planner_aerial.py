@@ -7,13 +7,13 @@ import itertools
 import networkx as nx
 import numpy as np
 import pytest
+from test_planner import grid_graph, valid_step
 
 from core import planner
 from core.aerial import build_field_map
 from core.grid import FieldMap, Pose
 from core.motion import replay
 from hardware.sim.aerial_image import AerialTruth, paper_scene, pose_on_path, render_aerial
-from tests.core.test_planner import grid_graph, valid_step
 
 SCENES = {
     "straight-down": {},

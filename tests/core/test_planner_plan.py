@@ -7,12 +7,12 @@ import itertools
 import networkx as nx
 import numpy as np
 import pytest
+from test_planner import dense_cells, grid_graph, valid_step
 
 from core import planner
 from core.errors import PlanError
 from core.grid import FieldMap, Pose, Subfield
 from core.motion import Forward, Rotate, replay
-from tests.core.test_planner import dense_cells, grid_graph, valid_step
 
 CELL_MM = 50.0
 
