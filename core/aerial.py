@@ -45,7 +45,7 @@ class AerialParams:
 
     Must exceed the distance from the middle of the largest soil region to the path.
     """
-    tape_ratio: float = 0.4
+    tape_ratio: float = 0.45
     """Tape pixels are darker than this fraction of the brightest pixels near them."""
     min_field_frac: float = 0.02
     """The field must cover at least this fraction of the image."""
