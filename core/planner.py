@@ -481,24 +481,39 @@ def line_of_sight(navigable: np.ndarray, a: Cell, b: Cell) -> bool:
 def smooth_path(path: Sequence[Cell], navigable: np.ndarray) -> list[Cell]:
     """Waypoints of `path` joined by straight lines that touch only navigable cells.
 
-    From each waypoint it jumps to the farthest later cell of the path still in line of
-    sight (supercover test on the grid, which is already inflated by the robot's
-    footprint). The result starts and ends where `path` does; consecutive waypoints may
-    be several cells apart.
+    From each waypoint it jumps to a far later cell of the path still in line of sight
+    (supercover test on the grid, which is already inflated by the robot's footprint):
+    the goal when it is visible, else the end of a galloping then bisecting search, so
+    a long path costs O(log n) sight tests per waypoint. The result starts and ends
+    where `path` does; consecutive waypoints may be several cells apart.
     """
     grid = _as_grid(navigable)
     pts = [(int(r), int(c)) for r, c in path]
-    if len(pts) <= 2:
+    last = len(pts) - 1
+    if last <= 1:
         return pts
     out = [pts[0]]
     i = 0
-    while i < len(pts) - 1:
-        j = len(pts) - 1
-        # Farthest visible first: long clear lines are the common case on open ground.
-        while j > i + 1 and not line_of_sight(grid, pts[i], pts[j]):
-            j -= 1
-        out.append(pts[j])
-        i = j
+    while i < last:
+        if line_of_sight(grid, pts[i], pts[last]):
+            out.append(pts[last])
+            break
+        # pts[lo] is in sight (the next cell always is); pts[hi] is not.
+        lo, hi, step = i + 1, last, 1
+        while lo + step < hi:
+            if not line_of_sight(grid, pts[i], pts[lo + step]):
+                hi = lo + step
+                break
+            lo += step
+            step *= 2
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if line_of_sight(grid, pts[i], pts[mid]):
+                lo = mid
+            else:
+                hi = mid
+        out.append(pts[lo])
+        i = lo
     return out
 
 
