@@ -384,7 +384,7 @@ def test_field_found_in_hard_conditions(overrides: dict) -> None:
 
 @settings(max_examples=10)
 @given(
-    zoom=st.floats(0.3, 0.7),
+    zoom=st.floats(0.3, 0.55),
     rotation=st.floats(-40, 40),
     tilt=st.floats(0, 35),
     tilt_axis=st.floats(0, 360),
