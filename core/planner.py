@@ -2,7 +2,8 @@
 
 The paper runs Dijkstra on unit costs, which is breadth-first search. Here the search
 advances one whole frontier per step with numpy index arrays, so the work is
-proportional to the cells reached and no Python code runs per cell.
+proportional to the cells reached and no Python code runs per cell; a frontier moving
+down a straight walled corridor is advanced to the corridor's end in one step.
 
 Moves: 4-connectivity (N, S, W, E) or 8-connectivity, where a diagonal step is allowed
 only when both orthogonal cells beside it are navigable too (no corner cutting: the
@@ -553,13 +554,6 @@ def trace(waypoints: Sequence[Cell]) -> list[Cell]:
 
 
 # -- trips over several subfields ---------------------------------------------------------
-
-
-def _tour_cost(order: Sequence[int], start_d: np.ndarray, dm: np.ndarray, end_d: np.ndarray | None):
-    cost = start_d[order[0]] + dm[order[:-1], order[1:]].sum()
-    if end_d is not None:
-        cost += end_d[order[-1]]
-    return int(cost)
 
 
 def order_trip(
