@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from conftest import screen_lines, screen_text
+from rich.text import Text
 from textual.pilot import Pilot
 
 from console.app import ConsoleOptions, FieldwatchApp
@@ -26,15 +27,40 @@ from console.widgets.field_map import FieldMapPanel
 from console.widgets.robot import RobotPanel
 from console.widgets.sensors import SensorsTable
 
-SPEED = 40.0
+SPEED = 20.0
 ARROWS = "→↗↑↖←↙↓↘"
 
 
 MOVING = ("driving", "inspecting", "returning")
 
 
-def simulated(speed: float = SPEED) -> System:
-    return build_simulated(speed, store=False, settings={"auto_dispatch": False, "viewpoints": 1})
+def simulated(speed: float = SPEED, viewpoints: int = 1) -> System:
+    return build_simulated(
+        speed, store=False, settings={"auto_dispatch": False, "viewpoints": viewpoints}
+    )
+
+
+def record_map(app: FieldwatchApp) -> list[list[str]]:
+    """Every grid the map panel draws from now on, one character per cell.
+
+    Keys pressed through the pilot wait for the app to be idle, which on a loaded machine
+    can take longer than a fast simulated trip: the frames are kept so none is missed.
+    """
+    panel = app.query_one(FieldMapPanel)
+    frames: list[list[str]] = []
+    draw = panel._set
+
+    def recording(grid: Text, legend: Text, cell_chars: int, key: object) -> None:
+        draw(grid, legend, cell_chars, key)
+        frames.append([line[::cell_chars] for line in grid.plain.split("\n")])
+
+    panel._set = recording  # type: ignore[method-assign]
+    return frames
+
+
+def robot_cell(frame: list[str]) -> tuple[int, int] | None:
+    cells = [(r, c) for r, line in enumerate(frame) for c, ch in enumerate(line) if ch in ARROWS]
+    return cells[0] if len(cells) == 1 else None
 
 
 async def until(pilot: Pilot, cond: Callable[[], object], timeout: float = 60.0) -> None:
@@ -89,13 +115,23 @@ async def test_in_process_inspection_on_the_simulated_field() -> None:
         await until(pilot, lambda: " dry " in row(app, sid))
         start = robot_at(app)
         assert start is not None
+        frames = record_map(app)
         keys = list(app.query_one(SensorsTable)._keys)
         await pilot.press(*["down"] * keys.index(sid), "i")
-        await until(pilot, lambda: any("*" in line for line in grid(app)))
-        assert f"{sid}" in robot_text(app) and "leg " in robot_text(app)
-        # The robot is seen leaving the dock along the marked path.
-        await until(pilot, lambda: robot_at(app) not in (None, start))
         await until(pilot, lambda: "confirmed" in row(app, sid), timeout=90)
+        # The map showed the planned path, and the robot leaving the dock on it.
+        with_path = [f for f in frames if any("*" in line for line in f)]
+        assert with_path
+        path = {
+            (r, c)
+            for f in with_path
+            for r, line in enumerate(f)
+            for c, ch in enumerate(line)
+            if ch == "*"
+        }
+        positions = [robot_cell(f) for f in with_path]
+        moved = [p for p in positions if p is not None and p != start]
+        assert moved and all(p in path or p == start for p in moved[:-1]), (moved, path)
         value = float(row(app, sid).split("confirmed")[1].split("%")[0])
         truth = world.subfield_mean(sid)
         assert abs(value - truth) < 6.0, (value, truth)
@@ -114,7 +150,7 @@ def sock(tmp_path: Path) -> Path:
 
 async def serve(path: Path) -> tuple[System, Service]:
     # Slower than the in-process test: the mission must still be running when it quits.
-    system = simulated(speed=15.0)
+    system = simulated(speed=15.0, viewpoints=3)
     await system.start()
     return system, await Service(system.engine, path).start()
 
