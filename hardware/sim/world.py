@@ -77,7 +77,8 @@ def pin_volts_for_vwc(vwc_pct: float, spec: SensorSpec) -> float:
 class SimWorld:
     """The simulated field with its twins; `start()` plugs them in, `stop()` pulls them out.
 
-    Ports: `xbee_port` (the coordinator, API mode 1 unless `api_mode` says otherwise) and
+    Ports: `xbee_port` (the coordinator, in the mode `config.network.mode` names unless
+    `api_mode` says otherwise: 1, 2 or 0 for text) and
     `robot_port` (the Firebird V, the protocol `config.robot.spec` names). Cameras:
     `robot_camera` and `aerial_camera` (`hardware.camera.FunctionCamera`). The field map is
     built from the aerial camera's first photo by the real pipeline, with each subfield's
@@ -97,7 +98,7 @@ class SimWorld:
         variation_pct: float = 3.0,
         sensor_noise_pct: float = 0.2,
         floor_pct: float = 3.0,
-        api_mode: int = 1,
+        api_mode: int | None = None,
         camera_size: tuple[int, int] = (320, 240),
         aerial_size: tuple[int, int] = (960, 720),
         battery_v: float = 12.0,
@@ -164,11 +165,15 @@ class SimWorld:
             if spec is None:
                 continue
             addr = spec.node.upper() if _is_addr64(spec.node) else f"0013A2004200{k:04X}"
-            name = spec.node if not _is_addr64(spec.node) else f"SOIL-{sid}"
+            # Its identifier is the spec's node, so text-mode lines name it as configured.
+            name = spec.node
             routers.append(
                 SimRouter(addr64=addr, addr16=0x1000 + k, node_id=name, channels=(spec.channel,))
             )
             self._spec_of_node[name] = spec
+        if api_mode is None:
+            # The coordinator is set up the way the configuration says it is.
+            api_mode = {"api1": 1, "api2": 2, "text": 0}[self.config.network.mode]
         self.xbee = XBeeCoordinatorTwin(
             routers,
             api_mode=api_mode,

@@ -246,3 +246,23 @@ async def test_world_runs_on_the_shared_scaled_clock() -> None:
         dt_twin = world.firebird.sim_s - s0
     assert dt_world == pytest.approx(10.0, rel=0.5)
     assert dt_twin == pytest.approx(dt_world, rel=0.2)
+
+
+@pytest.mark.parametrize("mode", ["api2", "text"])
+def test_coordinator_speaks_the_configured_mode(mode: str) -> None:
+    import dataclasses
+
+    base = Config.simulated()
+    config = dataclasses.replace(base, network=dataclasses.replace(base.network, mode=mode))
+    specs = {s.node: s for s in config.sensors}
+    with SimWorld(speed=20.0, sample_interval_s=2.0, sensor_noise_pct=0.0, config=config) as world:
+        feed = XBeeSensorFeed(world.xbee_port, mode, clock=time.monotonic).start()
+        try:
+            got = _samples(feed, 5)
+        finally:
+            feed.close()
+    assert len(got) == 5
+    for s in got:
+        spec = specs[s.node]  # text lines name it as configured, API frames by address
+        reading = convert(s, spec)
+        assert reading.vwc_pct == pytest.approx(world.sensor_vwc(spec.subfield), abs=0.25)
