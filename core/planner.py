@@ -141,7 +141,6 @@ def _bfs(padded: _Padded, sources: np.ndarray) -> np.ndarray:
     dist[front] = 0
     offsets, masks = padded.offsets, padded.masks
     pairs = list(zip(offsets.tolist(), masks.tolist(), strict=True))
-    mark = np.empty(state.size, np.int32)
     corridor = _Corridor(padded)
     prev = front
     d = 0
@@ -149,14 +148,16 @@ def _bfs(padded: _Padded, sources: np.ndarray) -> np.ndarray:
         d += 1
         if front.size < _SMALL_FRONTIER:
             # One gather for all directions; duplicates (a cell reached from two
-            # frontier cells) are dropped by writing positions and keeping the winners.
+            # frontier cells) are dropped by writing a distinct negative tag per
+            # candidate into `dist` and keeping the ones whose tag survived. `dist` is
+            # written for these cells anyway, so no other array is touched.
             cand = (front[:, None] + offsets).ravel()
             ok = (state[cand].reshape(-1, offsets.size) & masks) != 0
             cand = cand[ok.ravel()]
             if cand.size > 1:
-                pos = np.arange(cand.size, dtype=np.int32)
-                mark[cand] = pos
-                cand = cand[mark[cand] == pos]
+                tag = np.arange(-2, -2 - cand.size, -1, dtype=np.int32)
+                dist[cand] = tag
+                cand = cand[dist[cand] == tag]
             state[cand] = 0
             prev, front = front, cand
         else:
