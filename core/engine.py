@@ -365,6 +365,7 @@ class Engine:
         if self._store is not None:
             now = self._clock.now()
             for mid in self._store_call("mark_interrupted", now) or []:
+                self._remember_interrupted(int(mid))
                 self._publish(MissionEvent(now, int(mid), "interrupted", reason="engine restarted"))
             self._restore_inspections()
         for sid in sorted(self._unmapped):
@@ -1004,6 +1005,16 @@ class Engine:
         while len(self._finished) > self.settings.finished_kept:
             # Months of missions must not pile up in memory; the store keeps them all.
             self._missions.pop(self._finished.popleft(), None)
+
+    def _remember_interrupted(self, mid: int) -> None:
+        """A mission a crash left behind, listed among the finished ones: clients attaching
+        after the restart must see it, not only those connected when the event went out."""
+        stored = self._store_call("mission", mid)
+        subfields = list(stored.subfields) if stored is not None else []
+        self._missions[mid] = _Mission(
+            mid, subfields, state="interrupted", reason="engine restarted"
+        )
+        self._finished.append(mid)
 
     async def _runner(self) -> None:
         while True:

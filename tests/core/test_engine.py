@@ -458,6 +458,8 @@ async def test_start_stops_the_robot_first_and_marks_interrupted(tmp_path: Path)
     rig = await make_rig(tmp_path)
     assert rig.robot.log[0] == ("stop", None)
     assert rig.store is not None and rig.store.mission(left).state == "interrupted"
+    shown = {m["id"]: m for m in rig.engine.snapshot_message()["missions"]}
+    assert shown[left]["state"] == "interrupted" and shown[left]["subfields"] == ["S2"]
 
 
 async def test_stale_readings_are_not_shown_as_current(tmp_path: Path) -> None:
