@@ -534,3 +534,30 @@ def test_corridor_with_side_openings_and_a_visited_end() -> None:
                 planner.distance_field(g, start, connectivity),
                 reference_bfs(g, start, connectivity),
             )
+
+
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 6),
+    st.integers(1, 3),
+    st.sampled_from([4, 8]),
+    st.booleans(),
+)
+def test_corridor_grids_property(
+    seed: int, lane: int, wall: int, connectivity: int, transpose: bool
+) -> None:
+    # Lanes with random posts, random side openings and random breaches in the walls:
+    # straight stretches where the skip applies, and every way for one to end.
+    rng = np.random.default_rng(seed)
+    grid = switchback(40, 90, lane, wall)
+    holes = rng.integers(0, grid.size, int(rng.integers(0, 25)))
+    grid.ravel()[holes] = ~grid.ravel()[holes]
+    if transpose:
+        grid = grid.T.copy()
+    free = np.argwhere(grid)
+    if len(free) == 0:
+        return
+    start = tuple(int(v) for v in free[rng.integers(len(free))])
+    np.testing.assert_array_equal(
+        planner.distance_field(grid, start, connectivity), reference_bfs(grid, start, connectivity)
+    )
