@@ -14,7 +14,6 @@ import contextlib
 import dataclasses
 import inspect
 import logging
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +31,7 @@ from core.errors import DeviceError
 from core.grid import FieldMap, Pose
 from core.imageio import read_image
 from core.marker import find_robot
-from core.mission import InspectionResult
+from core.mission import InspectionResult, report_payload
 from core.moisture import estimate
 from core.paths import data_dir as resolve_data_dir
 from core.store import Store
@@ -334,16 +333,6 @@ def _localiser(source: FrameSource, fmap: FieldMap, params: AerialParams) -> Cal
         return await asyncio.to_thread(locate_robot, frame, corners, params)
 
     return localise
-
-
-def report_payload(result: InspectionResult) -> bytes:
-    """The verdict as the radio carries it: `FW <subfield> <verdict> <mean VWC %|-> <mission>`."""
-    mean = (
-        "-"
-        if result.mean_vwc_pct is None or not math.isfinite(result.mean_vwc_pct)
-        else (f"{result.mean_vwc_pct:.1f}")
-    )
-    return f"FW {result.subfield} {result.verdict} {mean} {result.mission}\n".encode("ascii")
 
 
 def _reporter(feed: XBeeSensorFeed, address: str) -> Callable[[InspectionResult], Any]:

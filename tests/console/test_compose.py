@@ -12,12 +12,11 @@ from typing import Any
 import cv2
 import pytest
 
-from console.compose import build_from_config, build_simulated, locate_robot, report_payload
+from console.compose import build_from_config, build_simulated, locate_robot
 from console.engine_client import InProcessClient
 from core.clock import ManualClock
 from core.config import load_config
 from core.grid import Pose
-from core.mission import InspectionResult
 from hardware.sim.aerial_image import paper_scene, render_aerial
 from hardware.sim.world import SimWorld
 
@@ -149,25 +148,10 @@ async def test_verdict_is_reported_over_the_radio(tmp_path: Path) -> None:
         await system.close()
     dest, payload = world.xbee.transmissions[0]
     assert dest == target
+    # core.mission.report_payload's line: FW1 <mission> <subfield> <verdict> <mean> ...
     words = payload.decode("ascii").split()
-    assert words[:3] == ["FW", "S3", result["verdict"]]
-    assert float(words[3]) == pytest.approx(result["mean_vwc_pct"], abs=0.06)
-
-
-def test_report_payload_without_a_value() -> None:
-    r = InspectionResult(
-        mission=4,
-        subfield="S2",
-        verdict="incomplete",
-        mean_vwc_pct=None,
-        min_vwc_pct=None,
-        max_vwc_pct=None,
-        viewpoints=(),
-        sensor_vwc_pct=None,
-        time_s=0.0,
-        threshold_pct=20.0,
-    )
-    assert report_payload(r) == b"FW S2 incomplete - 4\n"
+    assert words[:4] == ["FW1", str(result["mission"]), "S3", result["verdict"]]
+    assert float(words[4]) == pytest.approx(result["mean_vwc_pct"], abs=0.06)
 
 
 def test_locate_robot_from_an_aerial_photo() -> None:
