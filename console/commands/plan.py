@@ -7,6 +7,7 @@ import math
 import re
 import sys
 
+import numpy as np
 from rich.console import Console
 
 from console.commands.field_map import add_aerial_options, params_from_args
@@ -113,28 +114,52 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def _robot_start(
+def _nearest_navigable(fmap: FieldMap, cell: Cell) -> Cell | None:
+    free = np.argwhere(fmap.navigable)
+    if len(free) == 0:
+        return None
+    d2 = ((free - np.asarray(cell)) ** 2).sum(axis=1)
+    i = np.lexsort((free[:, 1], free[:, 0], d2))[0]
+    return (int(free[i, 0]), int(free[i, 1]))
+
+
+def robot_start(
     fmap: FieldMap, params: AerialParams, robot_source: str | None
-) -> tuple[Cell, float, str]:
-    """Where `--from robot` starts: the marker's (or configured dock's) pose, else the dock."""
+) -> tuple[Cell, float, str, Cell | None]:
+    """Where `--from robot` starts: (cell, heading, source, the robot's own cell if moved).
+
+    The marker's (or configured dock's) pose, else the map's dock. A robot standing
+    where its centre's cell is not navigable (at the edge of the path) starts from the
+    nearest navigable cell, and the caller says so.
+    """
     if fmap.robot is not None:
         cell = fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)
         if not fmap.in_bounds(cell):
             raise PlanError(f"the robot is outside the field, at cell {list(cell)}")
-        return cell, fmap.robot.heading_deg, robot_source or "marker"
-    if fmap.dock is not None:
-        return (int(fmap.dock[0]), int(fmap.dock[1])), params.dock_heading_deg, "dock"
-    raise PlanError("no robot marker in the image and no dock on the map: give --from R,C")
+        heading, source = fmap.robot.heading_deg, robot_source or "marker"
+    elif fmap.dock is not None:
+        cell, heading, source = (
+            (int(fmap.dock[0]), int(fmap.dock[1])),
+            params.dock_heading_deg,
+            "dock",
+        )
+    else:
+        raise PlanError("no robot marker in the image and no dock on the map: give --from R,C")
+    if fmap.navigable[cell]:
+        return cell, heading, source, None
+    near = _nearest_navigable(fmap, cell)
+    if near is None:
+        raise PlanError("no navigable cell on the map")
+    return near, heading, source, cell
 
 
 def run(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     analysis = analyse_field(read_image(args.image), params)
     fmap = analysis.map
-    source = "cell"
-    heading = 0.0
+    source, heading, moved_from = "cell", 0.0, None
     if args.start == "robot":
-        start, heading, source = _robot_start(fmap, params, analysis.robot_source)
+        start, heading, source, moved_from = robot_start(fmap, params, analysis.robot_source)
     else:
         start = args.start
     if args.heading is not None:
@@ -150,9 +175,16 @@ def run(args: argparse.Namespace) -> int:
         max_leg_mm=args.max_leg_mm,
     )
     if args.json:
-        print_json(plan_document(result, fmap, start, heading, source, args))
+        doc = plan_document(result, fmap, start, heading, source, args)
+        doc["from_moved_from"] = list(moved_from) if moved_from else None
+        print_json(doc)
     else:
         _print_text(result, fmap, start, heading, source, args)
+        if moved_from is not None:
+            sys.stdout.write(
+                f"the robot's cell {list(moved_from)} is not navigable: "
+                f"planned from the nearest navigable cell {list(start)}\n"
+            )
     return 0
 
 

@@ -307,3 +307,19 @@ def test_configured_dock_is_the_start_without_marker(photos) -> None:
     assert tuple(doc["from"]) == fmap.cell_at_mm(1000.0, 1450.0)
     assert doc["start_heading_deg"] == 90.0
     check_document(doc, fmap)
+
+
+def test_robot_off_the_navigable_cells_starts_from_the_nearest() -> None:
+    # The unit seam: a map whose robot stands on a cell that is not navigable.
+    from console.commands.plan import robot_start
+    from core.grid import FieldMap as Map
+
+    nav = np.zeros((6, 8), bool)
+    nav[2, 1:7] = True
+    fmap = Map(nav, 50.0, (400.0, 300.0), robot=Pose(175.0, 175.0, 30.0))  # cell (3, 3)
+    cell, heading, source, moved = robot_start(fmap, AerialParams(), "marker")
+    assert (cell, heading, source, moved) == ((2, 3), 30.0, "marker", (3, 3))
+    on_path = Map(nav, 50.0, (400.0, 300.0), robot=Pose(175.0, 125.0, 0.0))
+    assert robot_start(on_path, AerialParams(), "marker") == ((2, 3), 0.0, "marker", None)
+    docked = Map(nav, 50.0, (400.0, 300.0), dock=(2, 6))
+    assert robot_start(docked, AerialParams(), None) == ((2, 6), 90.0, "dock", None)
