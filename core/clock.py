@@ -9,6 +9,8 @@ import time
 from datetime import UTC, datetime
 from typing import Protocol
 
+from core.errors import InputError
+
 # 2026-01-01T00:00:00Z: where a ManualClock starts unless told otherwise, so ISO times look real.
 DEFAULT_EPOCH = 1_767_225_600.0
 
@@ -20,8 +22,16 @@ def iso_utc(t: float) -> str:
 
 
 def parse_iso(text: str) -> float:
-    """ISO 8601 (with `Z` or an offset; naive means UTC) -> epoch seconds."""
-    dt = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    """ISO 8601 date or date-time -> epoch seconds; no offset means UTC. `InputError` if bad."""
+    s = text.strip()
+    if s.endswith(("Z", "z")):
+        s = s[:-1] + "+00:00"
+    try:
+        dt = datetime.fromisoformat(s)
+    except ValueError:
+        raise InputError(
+            f"{text!r}: not an ISO 8601 time (expected e.g. 2026-12-13 or 2026-12-13T22:00:00Z)"
+        ) from None
     if dt.tzinfo is None:
         dt = dt.replace(tzinfo=UTC)
     return dt.timestamp()

@@ -1,11 +1,11 @@
 """Durable history in SQLite: readings, alarms, missions and legs, inspections with frames, events.
 
 Times are stored as epoch seconds (REAL, UTC) from the engine's clock: they sort and compare
-exactly, index cheaply and never carry a time zone; `to_iso` / `parse_iso` convert at the edges
-(export, command line). The database runs in WAL mode with `synchronous=FULL`, so a write that has
-returned (the engine's acknowledgement) is on disk and survives a power cut, not only a crash of
-the process; `add_readings` puts a whole batch in one transaction, which is how high reading rates
-stay cheap (one sync per batch).
+exactly, index cheaply and never carry a time zone; `core.clock.iso_utc` and `parse_iso` convert
+at the edges (export, command line). The database runs in WAL mode with `synchronous=FULL`, so a
+write that has returned (the engine's acknowledgement) is on disk and survives a power cut, not
+only a crash of the process; `add_readings` puts a whole batch in one transaction, which is how
+high reading rates stay cheap (one sync per batch).
 
 One `Store` is used by one task at a time (the engine); it may be handed to a worker thread
 (`check_same_thread` is off) but must not be used from two threads at once. Other processes
@@ -23,7 +23,6 @@ import time as _time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal, Protocol
 from urllib.parse import quote
@@ -207,28 +206,6 @@ def migrate(conn: sqlite3.Connection, target: int = SCHEMA_VERSION) -> int:
 # ---------------------------------------------------------------------------------------------
 # Time at the edges.
 # ---------------------------------------------------------------------------------------------
-
-
-def to_iso(t: float) -> str:
-    """Epoch seconds -> ISO 8601 UTC with milliseconds and `Z`, as in the control protocol."""
-    dt = datetime.fromtimestamp(t, tz=UTC)
-    return dt.strftime("%Y-%m-%dT%H:%M:%S.") + f"{dt.microsecond // 1000:03d}Z"
-
-
-def parse_iso(text: str) -> float:
-    """ISO 8601 date or date-time -> epoch seconds; no offset means UTC. `InputError` if bad."""
-    s = text.strip()
-    if s.endswith(("Z", "z")):
-        s = s[:-1] + "+00:00"
-    try:
-        dt = datetime.fromisoformat(s)
-    except ValueError:
-        raise InputError(
-            f"{text!r}: not an ISO 8601 time (expected e.g. 2026-12-13 or 2026-12-13T22:00:00Z)"
-        ) from None
-    if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=UTC)
-    return dt.timestamp()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -11,9 +11,10 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
+from core.clock import iso_utc, parse_iso
 from core.config import load_config
 from core.paths import DB_NAME, data_dir
-from core.store import Store, StoredInspection, parse_iso, to_iso
+from core.store import Store, StoredInspection
 
 KINDS = ("readings", "inspections", "events")
 
@@ -76,7 +77,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _reading_record(r: Any) -> dict[str, Any]:
     return {
-        "time": to_iso(r.time_s),
+        "time": iso_utc(r.time_s),
         "subfield": r.subfield,
         "node": r.node,
         "channel": r.channel,
@@ -93,7 +94,7 @@ def _reading_record(r: Any) -> dict[str, Any]:
 def _inspection_record(i: StoredInspection) -> dict[str, Any]:
     return {
         "id": i.id,
-        "time": to_iso(i.time_s),
+        "time": iso_utc(i.time_s),
         "mission": i.mission,
         "subfield": i.subfield,
         "verdict": i.verdict,
@@ -124,7 +125,7 @@ def _records(store: Store, what: str, since: float | None) -> Iterator[dict[str,
     if what == "inspections":
         return (_inspection_record(i) for i in store.inspections(since))
     return (
-        {"id": e.id, "time": to_iso(e.time_s), "kind": e.kind, "payload": e.payload}
+        {"id": e.id, "time": iso_utc(e.time_s), "kind": e.kind, "payload": e.payload}
         for e in store.iter_events(since)
     )
 

@@ -13,6 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
+from core.clock import iso_utc as to_iso
+from core.clock import parse_iso
 from core.devices import MoveOutcome
 from core.errors import InputError
 from core.grid import Pose
@@ -23,8 +25,6 @@ from core.store import (
     Store,
     StoreError,
     StoreSchemaError,
-    parse_iso,
-    to_iso,
 )
 
 
