@@ -38,7 +38,8 @@ class _VirtualClock(ManualClock):
 
 
 class _Robot:
-    """A RobotLink moving its pose in virtual time, 10 mm or 5 degrees a step."""
+    """A RobotLink doing each move in one sleep of virtual time (the engine publishes the
+    pose after each command anyway); few wake-ups keep the timeline exact."""
 
     def __init__(self, clock: ManualClock, pose: Pose) -> None:
         self.clock = clock
@@ -55,17 +56,12 @@ class _Robot:
             return MoveOutcome(command, 0.0, False, "estop")
         self._halt = False
         rotate = isinstance(command, Rotate)
-        total = command.deg if rotate else command.mm
-        step, rate = (5.0, 90.0) if rotate else (10.0, 200.0)
-        done, sign = 0.0, 1.0 if total >= 0 else -1.0
-        while abs(done) < abs(total) - 1e-9:
-            d = sign * min(step, abs(total) - abs(done))
-            await self.clock.sleep(abs(d) / rate)
-            if self._halt:
-                return MoveOutcome(command, done, False, "abort")
-            self._pose = apply(self._pose, Rotate(d) if rotate else Forward(d))
-            done += d
-        return MoveOutcome(command, total, True)
+        amount = command.deg if rotate else command.mm
+        await self.clock.sleep(abs(amount) / (90.0 if rotate else 200.0))
+        if self._halt:
+            return MoveOutcome(command, 0.0, False, "abort")
+        self._pose = apply(self._pose, Rotate(amount) if rotate else Forward(amount))
+        return MoveOutcome(command, amount, True)
 
     async def stop(self) -> None:
         self._halt = True
@@ -171,7 +167,13 @@ async def take(out: Path, upto: int = len(SHOTS)) -> list[Path]:
         if not shot("dashboard-idle"):
             return written
 
-        await pilot.press("down", "i")  # S2, dry
+        async def press_and_start(*keys: str) -> None:
+            # Virtual time stands still until the engine has taken the mission on.
+            await pilot.press(*keys)
+            while engine.robot_state == "idle":
+                await pilot.pause(0.02)
+
+        await press_and_start("down", "i")  # S2, dry
         await run(12)  # between its first and second viewpoint
         await settle()
         if not shot("dashboard-inspecting"):
@@ -182,7 +184,7 @@ async def take(out: Path, upto: int = len(SHOTS)) -> list[Path]:
         if not shot("dashboard-verdict"):
             return written
 
-        await pilot.press("down", "down", "i")  # S4: its sensor reads dry, the soil is not
+        await press_and_start("down", "down", "i")  # S4: its sensor reads dry, the soil is not
         await run(600, until=lambda: engine.robot_state == "idle")
         await pilot.press("h")
         await settle()
