@@ -11,7 +11,7 @@ from rich.text import Span, Text
 from textual.events import Resize
 from textual.widgets import Static
 
-from console.maprender import render_map
+from console.maprender import STATE_STYLES, render_map
 from console.widgets.model import ConsoleState
 from core.grid import FieldMap, field_map_from_dict
 from core.planner import trace
@@ -48,15 +48,39 @@ def _factor(shape: tuple[int, int], cols: int, rows: int) -> int:
     return max(1, -(-shape[1] // max(cols, 1)), -(-shape[0] // max(rows, 1)))
 
 
+LEGENDS = ("full", "states", "summary")
+"""Legend variants, most to least detailed: render_map's legend; its line of subfield
+states only; one line counting subfields by state and naming those not ok."""
+
+
 @dataclass(frozen=True)
 class MapLayout:
-    """How the map uses its panel: rows given to the grid, double width, full legend."""
+    """How the map uses its panel: rows given to the grid, double width, which legend."""
 
     grid_rows: int
     wide: bool
     """Each cell two characters wide (terminal characters are about twice as tall as wide)."""
-    symbols: bool
-    """Keep the legend's line of symbols; without it only the subfield states remain."""
+    legend: str = "full"
+    """One of LEGENDS."""
+
+
+def state_summary(states: dict[str, str]) -> Text:
+    """`S2 S4 dry · S7 stale · 37 ok`: every subfield that is not ok by name, the rest counted."""
+    out = Text()
+    by_state: dict[str, list[str]] = {}
+    for sid, state in states.items():
+        by_state.setdefault(state, []).append(sid)
+    parts = []
+    for state in ("dry", "fault", "stale", "unknown"):
+        if by_state.get(state):
+            parts.append((" ".join(by_state[state]) + f" {state}", STATE_STYLES.get(state, "")))
+    if by_state.get("ok"):
+        parts.append((f"{len(by_state['ok'])} ok", STATE_STYLES["ok"]))
+    for i, (text, style) in enumerate(parts):
+        if i:
+            out.append(" · ")
+        out.append(text, style)
+    return out
 
 
 def _render(
@@ -64,13 +88,17 @@ def _render(
 ) -> tuple[Text, Text, int]:
     size = (cols // 2 if layout.wide else cols, layout.grid_rows)
     grid = render_map(fmap, max_size=size, legend=False, **args)
-    full = render_map(fmap, max_size=size, legend=True, **args)
     n = len(grid.plain.split("\n"))
-    lines = full.split("\n", allow_blank=True)[n:]
-    if not layout.symbols:
-        lines = lines[1:]
-    legend = Text("\n").join(lines)
-    legend.rstrip()
+    if layout.legend == "summary":
+        states = args.get("states") or {}
+        legend = state_summary({sub.id: states.get(sub.id, "unknown") for sub in fmap.subfields})
+    else:
+        full = render_map(fmap, max_size=size, legend=True, **args)
+        lines = full.split("\n", allow_blank=True)[n:]
+        if layout.legend == "states":
+            lines = lines[1:]
+        legend = Text("\n").join(lines)
+        legend.rstrip()
     legend.no_wrap = False
     return (widen(grid) if layout.wide else grid), legend, n
 
@@ -79,16 +107,17 @@ def plan_layout(fmap: FieldMap, cols: int, rows: int, **args: Any) -> MapLayout:
     """The layout giving the grid the most rows within `cols` x `rows` (pure).
 
     The legend wraps to the width and takes the rows it needs; the grid is shrunk to the
-    rest. Cells are drawn wide when that costs no detail. When the line of symbols would
-    cost the grid rows, it is left out (the subfield states always stay).
+    rest. Cells are drawn wide when that costs no detail. A less detailed legend is used
+    only when it gives the grid more rows (the subfield states are always there, at
+    least as a summary).
     """
     console = Console(width=cols, file=io.StringIO())
     best: tuple[int, MapLayout] | None = None
-    for symbols in (True, False):
+    for legend_kind in LEGENDS:
         grid_rows = rows
         while True:
             wide = _factor(fmap.shape, cols // 2, grid_rows) == _factor(fmap.shape, cols, grid_rows)
-            layout = MapLayout(grid_rows, wide, symbols)
+            layout = MapLayout(grid_rows, wide, legend_kind)
             _, legend, n = _render(fmap, cols, layout, args)
             height = n + len(legend.wrap(console, cols))
             if height <= rows or grid_rows <= MIN_GRID_ROWS:

@@ -379,3 +379,34 @@ def test_malformed_fields_are_noted_not_fatal() -> None:
     # The rest still works: a good event after the bad ones is applied.
     s.apply(event("reading", 9, subfield="S2", vwc_pct=25.0, sensor_v=2.6, state="ok"))
     assert cells_text(s, "S2")[1] == "25.0"
+
+
+def test_state_summary_names_what_is_not_ok_and_counts_the_rest() -> None:
+    from console.widgets.field_map import state_summary
+
+    text = state_summary({"S1": "ok", "S2": "dry", "S3": "ok", "S4": "dry", "S5": "stale"})
+    assert text.plain == "S2 S4 dry · S5 stale · 2 ok"
+
+
+def test_a_map_with_many_subfields_summarises_its_legend_instead_of_losing_the_grid() -> None:
+    import numpy as np
+
+    from console.widgets.field_map import fit_map, plan_layout
+    from core.grid import FieldMap, Subfield
+
+    # 40 one-cell subfields in a row of a 10 x 80 grid: the full legend needs many lines.
+    soil = np.zeros((10, 80), np.int16)
+    soil[5, 0:80:2] = np.arange(1, 41)
+    subs = tuple(
+        Subfield(f"S{k}", np.array([[5, 2 * (k - 1)]]), (5.0, 2.0 * (k - 1)), ())
+        for k in range(1, 41)
+    )
+    fmap = FieldMap(
+        navigable=soil == 0, cell_mm=50.0, field_mm=(4000.0, 500.0), subfields=subs, soil=soil
+    )
+    states = {f"S{k}": "ok" for k in range(1, 41)} | {"S7": "dry"}
+    layout = plan_layout(fmap, 80, 14, states=states)
+    assert layout.legend == "summary"
+    grid, legend, _ = fit_map(fmap, 80, 14, layout, states=states)
+    assert len(grid.plain.split("\n")) == 10  # the whole grid, unshrunk
+    assert legend.plain == "S7 dry · 39 ok"
