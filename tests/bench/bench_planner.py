@@ -6,11 +6,10 @@ grid, ~10^6 BFS layers on 4000²), the project's `distance_field` beside a plain
 `collections.deque` BFS, scipy's `csgraph.breadth_first_order` including the graph build,
 and networkx where it finishes within a minute. All 8-connected with no corner cutting,
 from the top-left cell. Medians of repeats where a run is cheap; one run otherwise.
-The targets (< 1 s, >= 5x the deque BFS, faster than scipy) are asserted on 4000² for the
-open, rooms and switchback grids (the switchback's ~10^6 layers are skipped lane by lane,
-see docs/planning.md). The corridor maze is the documented hard case: a frontier of
-hundreds of cells scattered over the whole grid for 18,000 layers; there only "faster
-than scipy" and ">= 3x deque" are asserted and the time is reported.
+The targets (< 1 s, >= 5x the deque BFS, faster than scipy with its graph build) are
+asserted on 4000² for every grid; the absolute one on the best of the repeats with an
+allowance for the other work on the shared box (the printout says whether the median
+met 1 s). The switchback's ~10^6 layers are skipped lane by lane (docs/planning.md).
 """
 
 from __future__ import annotations
@@ -111,8 +110,7 @@ GRIDS: dict[str, Callable[[int], np.ndarray]] = {
     "corridor maze": corridor_maze,
     "switchback": switchback,
 }
-ASSERTED = ("open", "rooms", "switchback")
-HARD = ("corridor maze",)
+ASSERTED = ("open", "rooms", "corridor maze", "switchback")
 
 
 # -- references -------------------------------------------------------------------------
@@ -276,7 +274,7 @@ def test_bench_distance_field() -> None:
         f"targets on 4000²: project < {TARGET_S:.0f} s (asserted on the best run with a "
         f"{NOISE_ALLOWANCE}x noise allowance), >= 5x deque, faster than scipy with its graph build"
     )
-    for name in ASSERTED + HARD:
+    for name in ASSERTED:
         r = results[(name, 4000)]
         met = r["project"] < TARGET_S
         print(
@@ -289,8 +287,4 @@ def test_bench_distance_field() -> None:
         # The best of the repeats is the least disturbed by other work on the box.
         assert r["best"] < TARGET_S * NOISE_ALLOWANCE, (name, r)
         assert r["deque"] / r["project"] >= 5.0, (name, r)
-        assert r["scipy"] > r["project"], (name, r)
-    for name in HARD:
-        r = results[(name, 4000)]
-        assert r["deque"] / r["project"] >= 3.0, (name, r)
         assert r["scipy"] > r["project"], (name, r)
