@@ -5,6 +5,7 @@ twins on real pseudo-terminals, the real drivers); `build_from_config` on the ha
 configuration file names (any device given as `"sim"` is simulated). Both return a
 `System`; `await system.start()` starts the engine (which stops the robot first) and
 `await system.close()` stops it, the robot first, then the adapters and the world.
+The store is written on one worker thread, so the engine's loop never waits for an fsync.
 """
 
 from __future__ import annotations
@@ -12,9 +13,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import functools
 import inspect
 import logging
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -238,10 +241,16 @@ def _wire(
     # History.
     store: Store | None = None
     directory: Path | None = None
+    run_blocking = None
     if keep_store:
         directory = resolve_data_dir(data_dir or config.storage.data_dir)
         store = Store.open(directory, clock=clock.now)
         closers.append(store.close)
+        # One thread: the store is never used from two at once, and writes keep their order.
+        # Closed before the store (closers run in reverse), after the engine drained its queue.
+        executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fieldwatch-store")
+        closers.append(functools.partial(executor.shutdown, wait=True))
+        run_blocking = _runner_on(executor)
 
     localise = None
     map_source = None
@@ -280,6 +289,7 @@ def _wire(
         localise=localise,
         report=report,
         map_source=map_source,
+        run_blocking=run_blocking,
     )
     system = System(
         engine=engine,
@@ -294,6 +304,15 @@ def _wire(
     )
     system_holder.append(system)
     return system
+
+
+def _runner_on(executor: ThreadPoolExecutor) -> Callable[..., Any]:
+    """The engine's `run_blocking`: the call on `executor`, awaited on the running loop."""
+
+    async def run_blocking(fn: Callable[..., Any], *args: Any) -> Any:
+        return await asyncio.get_running_loop().run_in_executor(executor, fn, *args)
+
+    return run_blocking
 
 
 def _dock_pose(fmap: FieldMap) -> Pose:

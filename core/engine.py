@@ -12,12 +12,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import functools
 import inspect
 import json
 import logging
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -266,6 +267,10 @@ class _Stopped(Exception):
 
 
 MaybeAwaitable = Any
+RunBlocking = Callable[..., Awaitable[Any]]
+"""`run_blocking(fn, *args)` runs a blocking call elsewhere (a worker thread) and awaits it."""
+# What a failing store raises: turned into a `fault` event, the engine carries on.
+_STORE_ERRORS = (FieldwatchError, ValueError, KeyError, OSError)
 
 
 class Engine:
@@ -286,12 +291,15 @@ class Engine:
         localise: Callable[[], MaybeAwaitable] | None = None,
         report: Callable[[InspectionResult], MaybeAwaitable] | None = None,
         map_source: Callable[[], MaybeAwaitable] | None = None,
+        run_blocking: RunBlocking | None = None,
     ) -> None:
         """`store` is a `core.store.Store` (or None for no persistence). `estimator` maps a BGR
         frame to a `core.moisture.MoistureEstimate` (default: the shipped calibration).
         `localise` returns the robot's Pose seen from above, or None (sync or async);
         `report` gets each inspection result (e.g. to send it over the radio);
-        `map_source` returns a fresh FieldMap for `refresh_map`."""
+        `map_source` returns a fresh FieldMap for `refresh_map`.
+        `run_blocking(fn, *args)` (e.g. a one-thread executor) takes store calls off the event
+        loop; None calls the store inline, on the loop."""
         self._fmap = fmap
         self._map_block = map_block(fmap)
         self._robot = robot
@@ -344,6 +352,13 @@ class Engine:
         self._started = False
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reports: set[asyncio.Future[Any]] = set()
+        self._run_blocking = run_blocking
+        # Every store call in one FIFO with one consumer: the store is used by one thread at a
+        # time and writes keep the order they were made in.
+        self._store_queue: asyncio.Queue[tuple[str, Callable[[], Any], asyncio.Future[Any] | None]]
+        self._store_queue = asyncio.Queue()
+        self._store_task: asyncio.Task[None] | None = None
+        self._mission_lock = asyncio.Lock()
         self.readings_total = 0
         """Readings accepted since start (for monitoring and benchmarks)."""
 
@@ -355,6 +370,8 @@ class Engine:
             return
         self._started = True
         self._loop = asyncio.get_running_loop()
+        if self._store is not None and self._run_blocking is not None:
+            self._store_task = asyncio.create_task(self._store_worker(), name="engine store")
         # Before anything else can move: whatever the robot was doing when we died, it stops.
         try:
             await self._robot.stop()
@@ -364,10 +381,10 @@ class Engine:
             self._fault("robot", f"could not stop the robot at start: {exc}")
         if self._store is not None:
             now = self._clock.now()
-            for mid in self._store_call("mark_interrupted", now) or []:
-                self._remember_interrupted(int(mid))
+            for mid in await self._store_await("mark_interrupted", now) or []:
+                await self._remember_interrupted(int(mid))
                 self._publish(MissionEvent(now, int(mid), "interrupted", reason="engine restarted"))
-            self._restore_inspections()
+            await self._restore_inspections()
         for sid in sorted(self._unmapped):
             self._fault("config", f"sensor of {sid} watches a subfield the map does not have")
         await self._locate()
@@ -392,13 +409,15 @@ class Engine:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks = []
-        self._flush()
+        while self._pending:
+            await self._flush()
         if current is not None:
             self._end_mission(current, "aborted", "engine stopped")
         self._current = None
         for mid in list(self._queue):
             self._end_mission(self._missions[mid], "aborted", "engine stopped")
         self._queue.clear()
+        await self._drain_store()
         for sub in list(self._subscribers):
             sub.close()
         self._started = False
@@ -578,11 +597,18 @@ class Engine:
         self._wake_runner.set()
 
     def set_auto_dispatch(self, on: bool) -> None:
+        """Turn automatic dispatch on or off; turned on, dry subfields are dispatched soon."""
         self._auto = bool(on)
         self._publish(StateEvent(self._clock.now(), self._auto))
         if self._auto:
-            for sub in self._subs.values():
-                self._maybe_dispatch(sub, sub.tracker.vwc_pct)
+            with contextlib.suppress(RuntimeError):  # no loop yet: nothing is dry yet either
+                task = asyncio.get_running_loop().create_task(self._dispatch_dry())
+                self._reports.add(task)  # held until done, like the reports
+                task.add_done_callback(self._reports.discard)
+
+    async def _dispatch_dry(self) -> None:
+        for sub in list(self._subs.values()):
+            await self._maybe_dispatch(sub, sub.tracker.vwc_pct)
 
     async def refresh_map(self) -> FieldMap:
         """Rebuild the field map from the aerial source; used from the next mission on."""
@@ -629,7 +655,7 @@ class Engine:
             if sid not in known:
                 raise InputError(f"unknown subfield {sid}")
         self._check_can_move()
-        mission, merged = self._enqueue(wanted, quick=quick)
+        mission, merged = await self._enqueue(wanted, quick=quick)
         return mission, merged
 
     async def return_to_dock(self) -> int:
@@ -637,7 +663,8 @@ class Engine:
         self._check_can_move()
         if self._current is not None:
             raise InputError("a mission is running; it returns to the dock when it ends")
-        m = self._new_mission([], kind="dock")
+        async with self._mission_lock:
+            m = await self._new_mission([], kind="dock")
         return m.id
 
     async def handle(self, cmd: Any) -> Message:
@@ -698,7 +725,10 @@ class Engine:
             on = cmd.get("on")
             if not isinstance(on, bool):
                 raise InputError('auto_dispatch needs "on": true or false')
-            self.set_auto_dispatch(on)
+            self._auto = on
+            self._publish(StateEvent(self._clock.now(), self._auto))
+            if on:
+                await self._dispatch_dry()
             return _ok(cid, auto_dispatch=self._auto)
         if name == "refresh_map":
             fmap = await self.refresh_map()
@@ -767,10 +797,7 @@ class Engine:
         reading = convert(dataclasses.replace(sample, time_s=self._clock.now()), spec)
         self._pending.append(reading)
         self.readings_total += 1
-        if len(self._pending) >= self.settings.batch_max:
-            self._flush()
-        else:
-            self._pending_flag.set()
+        self._pending_flag.set()
 
     def _spec_by_name(self, key: tuple[str, str]) -> SensorSpec | None:
         """A spec naming the node by its identifier (NI) while samples carry its address:
@@ -811,13 +838,17 @@ class Engine:
             self._pending_flag.clear()
             # One yield lets samples that are already on their way join this batch.
             await asyncio.sleep(0)
-            self._flush()
+            await self._flush()
+            if self._pending:
+                self._pending_flag.set()
 
-    def _flush(self) -> None:
-        """Store the pending readings (one transaction), then update state and publish."""
+    async def _flush(self) -> None:
+        """Store the pending readings (one transaction, at most `batch_max`), wait for the
+        commit, then update state and publish: a reading a client has seen is on disk."""
         if not self._pending:
             return
-        batch, self._pending = self._pending, []
+        n = self.settings.batch_max
+        batch, self._pending = self._pending[:n], self._pending[n:]
         changes: list[tuple[SensorReading, AlarmChange | None]] = []
         for r in batch:
             sub = self._subs[r.subfield]
@@ -830,7 +861,7 @@ class Engine:
             if ch is not None
         ]
         if self._store is not None:
-            self._store_batch([r for r, _ in changes], alarms)
+            await self._store_batch([r for r, _ in changes], alarms)
         for r, ch in changes:
             sub = self._subs[r.subfield]
             sub.sensor_v = r.sensor_v
@@ -854,11 +885,11 @@ class Engine:
                 )
             )
             if ch is not None:
-                self._on_alarm(sub, ch, stored=False)  # stored with the batch above
+                await self._on_alarm(sub, ch, stored=False)  # stored with the batch above
             elif r.state == "dry":
-                self._maybe_dispatch(sub, r.vwc_pct)
+                await self._maybe_dispatch(sub, r.vwc_pct)
 
-    def _store_batch(
+    async def _store_batch(
         self, readings: list[SensorReading], alarms: list[tuple[AlarmChange, AlarmEvent]]
     ) -> None:
         """Readings, their alarm transitions and those events in as few commits as the store
@@ -866,23 +897,24 @@ class Engine:
         events = [(e.time_s, e.to_message()) for _, e in alarms]
         payloads = [("alarm", t, _payload(m)) for t, m in events]
         if hasattr(self._store, "add_batch"):
-            self._store_call("add_batch", readings, [ch for ch, _ in alarms], payloads)
+            await self._store_await("add_batch", readings, [ch for ch, _ in alarms], payloads)
             return
         self._store_call("add_readings", readings)
         for (ch, _), (kind, t, payload) in zip(alarms, payloads, strict=True):
             self._store_call("add_alarm", ch)
             self._store_call("add_event", kind, t, payload)
+        await self._store_await("sync")  # a no-op in the queue: everything before it is done
 
-    def _on_alarm(self, sub: _Sub, ch: AlarmChange, *, stored: bool = True) -> None:
+    async def _on_alarm(self, sub: _Sub, ch: AlarmChange, *, stored: bool = True) -> None:
         self._publish(
             AlarmEvent(ch.time_s, sub.id, ch.state, ch.vwc_pct, ch.previous), stored=stored
         )
         if ch.state != "dry":
             sub.dispatched = False
             return
-        self._maybe_dispatch(sub, ch.vwc_pct)
+        await self._maybe_dispatch(sub, ch.vwc_pct)
 
-    def _maybe_dispatch(self, sub: _Sub, vwc: float | None) -> None:
+    async def _maybe_dispatch(self, sub: _Sub, vwc: float | None) -> None:
         """Queue an automatic inspection when the policy says so."""
         if not self._auto or sub.tracker.state != "dry" or sub.id in self._queued_subfields():
             return
@@ -901,7 +933,7 @@ class Engine:
             return
         sub.dispatched = True
         sub.raised_by = vwc
-        self._enqueue([sub.id], quick=None)
+        await self._enqueue([sub.id], quick=None)
 
     # -- missions ------------------------------------------------------------------------------
 
@@ -920,7 +952,15 @@ class Engine:
             out.update(s for s in m.subfields if s not in m.done_subfields)
         return out
 
-    def _enqueue(
+    async def _enqueue(
+        self, wanted: Sequence[str], *, quick: bool | None
+    ) -> tuple[int | None, list[str]]:
+        # Creating a mission waits for the store; meanwhile a second request for the same
+        # subfield must merge into it, not make another.
+        async with self._mission_lock:
+            return await self._enqueue_locked(wanted, quick=quick)
+
+    async def _enqueue_locked(
         self, wanted: Sequence[str], *, quick: bool | None
     ) -> tuple[int | None, list[str]]:
         merged: list[str] = []
@@ -958,10 +998,11 @@ class Engine:
                 )
                 target = waiting.id
             else:
-                target = self._new_mission(fresh, quick=set(fresh) if quick else set()).id
+                m = await self._new_mission(fresh, quick=set(fresh) if quick else set())
+                target = m.id
         return target, merged
 
-    def _new_mission(
+    async def _new_mission(
         self,
         subfields: list[str],
         *,
@@ -969,7 +1010,7 @@ class Engine:
         quick: set[str] | None = None,
     ) -> _Mission:
         now = self._clock.now()
-        mid = self._store_call("create_mission", list(subfields), now)
+        mid = await self._store_await("create_mission", list(subfields), now)
         if mid is None:  # no store, or it failed: number missions ourselves, never reusing one
             self._local_ids = max([self._local_ids, *self._missions]) + 1
             mid = self._local_ids
@@ -977,6 +1018,8 @@ class Engine:
         self._missions[m.id] = m
         self._queue.append(m.id)
         self._publish(MissionEvent(now, m.id, "queued", tuple(m.subfields)), stored=True)
+        if self._estopped:  # it came while the store was writing: it must not run
+            self._cancel_queued("aborted", "e-stop")
         self._wake_runner.set()
         return m
 
@@ -1006,10 +1049,10 @@ class Engine:
             # Months of missions must not pile up in memory; the store keeps them all.
             self._missions.pop(self._finished.popleft(), None)
 
-    def _remember_interrupted(self, mid: int) -> None:
+    async def _remember_interrupted(self, mid: int) -> None:
         """A mission a crash left behind, listed among the finished ones: clients attaching
         after the restart must see it, not only those connected when the event went out."""
-        stored = self._store_call("mission", mid)
+        stored = await self._store_await("mission", mid)
         subfields = list(stored.subfields) if stored is not None else []
         self._missions[mid] = _Mission(
             mid, subfields, state="interrupted", reason="engine restarted"
@@ -1432,8 +1475,8 @@ class Engine:
         if not fut.cancelled() and fut.exception() is not None:
             self._fault("report", f"verdict not reported: {fut.exception()}")
 
-    def _restore_inspections(self) -> None:
-        rows = self._store_call("inspections", None, self.settings.history_kept) or []
+    async def _restore_inspections(self) -> None:
+        rows = await self._store_await("inspections", None, self.settings.history_kept) or []
         for row in rows:
             vals = tuple(
                 ViewpointValue(
@@ -1483,9 +1526,9 @@ class Engine:
             ch = sub.tracker.check(now)
             if ch is not None:
                 self._store_call("add_alarm", ch)
-                self._on_alarm(sub, ch)
+                await self._on_alarm(sub, ch)
             elif sub.tracker.state == "dry" and now >= (sub.cooldown_until or math.inf):
-                self._maybe_dispatch(sub, sub.tracker.vwc_pct)
+                await self._maybe_dispatch(sub, sub.tracker.vwc_pct)
         if self._current is None:
             await self._heartbeat(now)
             await self._poll_battery()
@@ -1573,20 +1616,93 @@ class Engine:
         log.warning("%s: %s", source, message)
         self._publish(FaultEvent(self._clock.now(), source, message))
 
-    def _store_call(self, method: str, *args: Any, **kwargs: Any) -> Any:
-        """Call the store; a failing store raises a fault event instead of stopping the engine."""
+    # -- the store ----------------------------------------------------------------------------
+    #
+    # Without `run_blocking` every call runs inline, as it is made. With it, every call (read
+    # or write) goes into one queue that one task drains in order through `run_blocking`, so
+    # the loop never waits for an fsync: `_store_call` does not wait for the call,
+    # `_store_await` does (for a result, or to know a write is on disk).
+
+    def _store_call(self, method: str, *args: Any) -> None:
+        """Have the store do `method(*args)` (in order, after every call made before)."""
+        call = self._store_bound(method, args)
+        if call is None:
+            return
+        if self._store_task is None:
+            self._store_inline(method, call)
+        else:
+            self._store_queue.put_nowait((method, call, None))
+
+    async def _store_await(self, method: str, *args: Any) -> Any:
+        """`method(*args)`'s result once it (and every call made before it) has run; None when
+        there is no store or it failed (a `fault` event says why). `sync` waits only."""
+        call = self._store_bound(method, args)
+        if call is None:
+            return None
+        if self._store_task is None:
+            return self._store_inline(method, call)
+        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+        self._store_queue.put_nowait((method, call, fut))
+        # Shielded: a caller cancelled (engine stop) leaves the write to finish in the queue.
+        return await asyncio.shield(fut)
+
+    def _store_bound(self, method: str, args: tuple[Any, ...]) -> Callable[[], Any] | None:
         if self._store is None:
             return None
+        if method == "sync":
+            return lambda: None
         fn = getattr(self._store, method, None)
-        if fn is None:
-            return None
+        return None if fn is None else functools.partial(fn, *args)
+
+    def _store_inline(self, method: str, call: Callable[[], Any]) -> Any:
         try:
-            return fn(*args, **kwargs)
-        except (FieldwatchError, ValueError, KeyError, OSError) as exc:
-            log.error("store.%s failed: %s", method, exc)
-            if method != "add_event":
-                self._publish(FaultEvent(self._clock.now(), "store", f"{method}: {exc}"))
+            return call()
+        except _STORE_ERRORS as exc:
+            self._store_failed(method, exc)
             return None
+
+    def _store_failed(self, method: str, exc: BaseException) -> None:
+        """A failing store raises a fault event instead of stopping the engine."""
+        log.error("store.%s failed: %s", method, exc)
+        if method != "add_event":
+            self._publish(FaultEvent(self._clock.now(), "store", f"{method}: {exc}"))
+
+    async def _store_worker(self) -> None:
+        """The one consumer of the store queue: each call in turn, through `run_blocking`."""
+        assert self._run_blocking is not None
+        queue = self._store_queue
+        while True:
+            method, call, fut = await queue.get()
+            try:
+                value = await self._run_blocking(call)
+            except _STORE_ERRORS as exc:
+                self._store_failed(method, exc)
+                value = None
+            except Exception as exc:  # a bug or a closed store: the caller hears of it
+                if fut is None:
+                    log.exception("store.%s failed", method)
+                    self._store_failed(method, exc)
+                elif not fut.done():
+                    fut.set_exception(exc)
+                queue.task_done()
+                continue
+            if fut is not None and not fut.done():
+                fut.set_result(value)
+            queue.task_done()
+
+    async def _drain_store(self) -> None:
+        """Wait until every store call made so far has run, then end the store task."""
+        task = self._store_task
+        if task is None:
+            return
+        try:
+            await self._store_queue.join()
+        finally:
+            # Calls made from now on run inline: the worker thread is idle.
+            self._store_task = None
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
 
     def _cell(self) -> Cell:
         return self._fmap.cell_at_mm(self._pose.x_mm, self._pose.y_mm)
