@@ -51,6 +51,9 @@ class ConsoleOptions:
     """Redraw period: events are queued and applied together at most this often."""
     command_timeout_s: float = 5.0
     connect_timeout_s: float = 5.0
+    live_clock: bool = True
+    """Run the engine's clock on between messages (at the rate it has been seen to run), so
+    the time and the ages keep moving while the engine is quiet. Off for virtual time."""
 
 
 # (action, title in the command palette, help): the same actions as the key bindings.
@@ -126,6 +129,9 @@ class FieldwatchApp(App[int]):
         self._next_id = 0
         self._bindings_key: Any = None
         self._ages_at = 0.0
+        self._clock_first: tuple[float, float] | None = None
+        self._clock_last: tuple[float, float] | None = None
+        """(engine time, wall time) of the first and latest message of this connection."""
         self._dashboard: Screen[Any] | None = None
         self._status = StatusLine(id="status")
         self._sensors_box = Vertical(id="sensors-box")
@@ -275,6 +281,8 @@ class FieldwatchApp(App[int]):
         for _ in range(n):
             m = inbox.popleft()
             kind = m.get("type")
+            if kind in ("_connected", "_lost"):
+                self._clock_first = self._clock_last = None
             if kind == "_connected":
                 self.connected = True
                 self._status_dirty = True
@@ -288,6 +296,8 @@ class FieldwatchApp(App[int]):
             else:
                 state.apply(m)
         self.applied += n
+        now = monotonic()
+        self._run_clock(now)
         dirty, rows, logs, rebuilt = state.take_changes()
         if n:
             self.ticks += 1
@@ -297,10 +307,11 @@ class FieldwatchApp(App[int]):
             self._fit_table()
         elif rows:
             table.update_rows(state, rows)
-        now = monotonic()
-        if n and now - self._ages_at >= 1.0:
+        second = now - self._ages_at >= 1.0
+        if second and (n or state.clock_s is not None):
             # Ages move with engine time even for silent sensors; once a second is plenty.
             self._ages_at = now
+            self._status_dirty = True
             table.refresh_ages(state)
         if "sensors" in dirty or rows or rebuilt:
             dry = len(state.dry_subfields())
@@ -315,8 +326,25 @@ class FieldwatchApp(App[int]):
             self._event_log.add(logs)
         if n or self._status_dirty:
             self._status_dirty = False
-            self._status.show(self.connected, self.options.target, state.now_s, self._attempt)
+            self._status.show(self.connected, self.options.target, state.display_now, self._attempt)
         self._refresh_bindings_if_changed()
+
+    def _run_clock(self, wall: float) -> None:
+        """Estimate engine time now from when messages came and what time they carried."""
+        state = self.state
+        t = state.now_s
+        if t is not None and (self._clock_last is None or t > self._clock_last[0]):
+            self._clock_last = (t, wall)
+            if self._clock_first is None:
+                self._clock_first = self._clock_last
+        if not (self.options.live_clock and self.connected) or self._clock_last is None:
+            state.clock_s = None
+            return
+        assert self._clock_first is not None
+        (e0, w0), (e1, w1) = self._clock_first, self._clock_last
+        # The engine may run N times faster (simulator); seen over 2 s at least, else 1x.
+        rate = (e1 - e0) / (w1 - w0) if w1 - w0 >= 2.0 else 1.0
+        state.clock_s = e1 + (wall - w1) * min(max(rate, 0.0), 10_000.0)
 
     def _refresh_bindings_if_changed(self) -> None:
         key = tuple(self._enabled(a, self.screen) for a, _, _ in PALETTE)

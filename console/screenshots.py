@@ -133,7 +133,7 @@ async def take(out: Path, upto: int = len(SHOTS)) -> list[Path]:
     _, engine = build(clock)
     app = FieldwatchApp(
         lambda: InProcessClient(engine),
-        ConsoleOptions(target="simulated field (in-process)", tick_s=0.05),
+        ConsoleOptions(target="simulated field (in-process)", tick_s=0.05, live_clock=False),
         engine=engine,
     )
     written: list[Path] = []

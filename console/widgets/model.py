@@ -187,7 +187,9 @@ class ConsoleState:
 
     def __init__(self) -> None:
         self.now_s: float | None = None
-        """Latest engine time seen: ages are measured against it (the engine may run fast)."""
+        """Latest engine time seen in a message."""
+        self.clock_s: float | None = None
+        """Engine time now as the app estimates it between messages (None: not estimated)."""
         self.subfields: dict[str, SubfieldView] = {}
         self.robot = RobotView()
         self.missions: dict[int, MissionView] = {}
@@ -207,6 +209,14 @@ class ConsoleState:
         self._rows_rebuilt = False
 
     # -- reading the state -------------------------------------------------------------
+
+    @property
+    def display_now(self) -> float | None:
+        """Engine time to show and to measure ages against: the app's estimate when it has
+        one (so ages keep growing while the engine is quiet), else the latest seen."""
+        if self.clock_s is None:
+            return self.now_s
+        return self.clock_s if self.now_s is None else max(self.clock_s, self.now_s)
 
     @property
     def mission(self) -> MissionView | None:

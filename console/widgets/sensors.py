@@ -212,7 +212,7 @@ class SensorsTable(ScrollView, can_focus=True):
         keep = self.selected
         self._keys = list(state.subfields)
         self._trends.clear()
-        self._cells = {sid: self._row(v, state.now_s) for sid, v in state.subfields.items()}
+        self._cells = {sid: self._row(v, state.display_now) for sid, v in state.subfields.items()}
         self._strips.clear()
         self.virtual_size = Size(self._line_width(), len(self._keys))
         self.cursor_row = self._keys.index(keep) if keep in self._keys else 0
@@ -224,7 +224,7 @@ class SensorsTable(ScrollView, can_focus=True):
             view = state.subfields.get(sid)
             if view is None or sid not in self._cells:
                 continue
-            self._cells[sid] = self._row(view, state.now_s)
+            self._cells[sid] = self._row(view, state.display_now)
             self._strips.pop(sid, None)
         self.refresh()
 

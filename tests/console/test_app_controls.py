@@ -400,3 +400,20 @@ def test_bare_fieldwatch_is_the_console_and_needs_a_terminal(
     code, err = run_cli(capsys)
     assert code == 1
     assert err.strip() == "fieldwatch: the console needs a terminal (without one: fieldwatch serve)"
+
+
+async def test_clock_and_ages_keep_moving_while_the_engine_is_quiet(
+    fake_engine: FakeEngine,
+) -> None:
+    app = make_app(fake_engine)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await until(pilot, lambda: app.connected and "10:00:00" in screen_lines(app)[0])
+        assert " 3s " in app.query_one("#sensors").row_text("S1")
+        # No message for a while: the engine's clock (1x so far) and the age run on.
+        await until(pilot, lambda: "10:00:02" in screen_lines(app)[0], timeout=10)
+        age = app.query_one("#sensors").row_text("S1").split()[4]
+        assert age in ("5s", "6s"), age
+        # Once lost, nothing is extrapolated: the last engine time stays.
+        fake_engine.go_down()
+        await until(pilot, lambda: not app.connected)
+        assert app.state.clock_s is None

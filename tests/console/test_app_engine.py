@@ -52,7 +52,8 @@ class Rig:
         )
         self.app = FieldwatchApp(
             lambda: InProcessClient(self.engine),
-            ConsoleOptions(target="test field", tick_s=0.02, retry_s=0.05),
+            # Virtual time: the console must not run the clock on by wall time.
+            ConsoleOptions(target="test field", tick_s=0.02, retry_s=0.05, live_clock=False),
             engine=self.engine,
         )
 
