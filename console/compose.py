@@ -250,7 +250,7 @@ def _wire(
         # Closed before the store (closers run in reverse), after the engine drained its queue.
         executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fieldwatch-store")
         closers.append(functools.partial(executor.shutdown, wait=True))
-        run_blocking = _runner_on(executor)
+        run_blocking = run_on(executor)
 
     localise = None
     map_source = None
@@ -306,7 +306,7 @@ def _wire(
     return system
 
 
-def _runner_on(executor: ThreadPoolExecutor) -> Callable[..., Any]:
+def run_on(executor: ThreadPoolExecutor) -> Callable[..., Any]:
     """The engine's `run_blocking`: the call on `executor`, awaited on the running loop."""
 
     async def run_blocking(fn: Callable[..., Any], *args: Any) -> Any:

@@ -19,11 +19,13 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from console.compose import run_on
 from console.service import Service, encode
 from core.devices import MoveOutcome
 from core.engine import Engine, EngineSettings
@@ -125,6 +127,8 @@ async def _ours(
     tmp: Path, fmap: FieldMap, specs: list[SensorSpec], sync: str | None
 ) -> tuple[np.ndarray, int]:
     store = None
+    # As console.compose wires it: the store on one worker thread, off the event loop.
+    executor = ThreadPoolExecutor(max_workers=1)
     if sync is not None:
         store = Store.open(tmp / f"run-{time.monotonic_ns()}", synchronous=sync)  # type: ignore[arg-type]
     engine = Engine(
@@ -132,6 +136,7 @@ async def _ours(
         sensors=specs,
         robot=_IdleRobot(),
         store=store,
+        run_blocking=run_on(executor),
         settings=EngineSettings(heartbeat_s=0.0, auto_dispatch=False),
         estimator=lambda frame: None,
     )
@@ -151,6 +156,7 @@ async def _ours(
     out, _ = await asyncio.wait_for(client.communicate(), 60)
     await service.stop()
     await engine.stop()
+    executor.shutdown(wait=True)
     stored = len(sent)
     if store is not None:
         stored = sum(1 for _ in store.iter_readings())
@@ -241,9 +247,10 @@ def test_engine_readings_to_socket_client() -> None:
     print(f"  readings stored per repeat: {stored_counts} (of {want})")
     assert all(len(r) == want for got in runs.values() for r in got), "every reading arrives"
     assert all(s == want for s in stored_counts), "every reading must be stored"
-    # Target: under 50 ms median and p95. The engine commits each batch (one fsync with FULL)
-    # on its event loop, so the tail follows the disk: on this shared machine another job's
-    # I/O can stall an fsync for hundreds of ms. The socket path itself must meet the target.
+    # Target: under 50 ms median and p95. A reading's event waits for its batch's commit (one
+    # fsync with FULL, on the store's worker thread), so the tail follows the disk: on this
+    # shared machine another job's I/O can stall an fsync for hundreds of ms. The socket path
+    # itself must meet the target.
     assert med_ours < 50.0
     assert figures[VARIANTS[2][0]][1] < 50.0
     assert p95_ours < 1000.0

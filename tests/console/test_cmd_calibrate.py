@@ -30,9 +30,9 @@ def run_cli(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:
 
 
 def _table2() -> str:
-    if not (REPO / TABLE2_REL).is_file():
-        pytest.skip(f"{TABLE2_REL} is not next to this checkout")
-    return TABLE2_REL
+    """The shared copy beside the checkout when there is one (the issue's exact command),
+    else the repository's own copy of the same table."""
+    return TABLE2_REL if (REPO / TABLE2_REL).is_file() else "data/table2-gray-vs-moisture.csv"
 
 
 def test_table2_chooses_order_2_and_prints_the_papers_coefficients(tmp_path: Path) -> None:

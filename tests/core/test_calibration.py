@@ -29,7 +29,10 @@ from core.calibration import (
 from core.errors import CalibrationError, InputError
 from hardware.sim.soil_image import render_soil
 
-TABLE2 = Path(__file__).resolve().parents[3] / "shared" / "data" / "table2-gray-vs-moisture.csv"
+TABLE2_SHARED = (
+    Path(__file__).resolve().parents[3] / "shared" / "data" / "table2-gray-vs-moisture.csv"
+)
+TABLE2 = Path(__file__).resolve().parents[2] / "data" / "table2-gray-vs-moisture.csv"
 # Table II of the paper, typed in from the paper itself (not read from the CSV above).
 PAPER_GRAY = [98, 105.78, 104.8466, 104.4055, 103.6988, 102.4501, 102.13877, 100.2818, 109]
 PAPER_VWC = [51, 20.67, 23.23, 25.25, 30.43, 31.38, 33.78, 41.6, 10]
@@ -77,12 +80,16 @@ def test_table2_statistics_match_an_independent_computation() -> None:
     assert loo[2] < loo[1]
 
 
-def test_shared_table2_csv_is_read_as_the_papers_rows() -> None:
-    if not TABLE2.is_file():
-        pytest.skip(f"{TABLE2} is not here")
+def test_table2_csv_is_read_as_the_papers_rows() -> None:
     samples = read_samples(TABLE2)
     assert [g for g, _ in samples] == pytest.approx(PAPER_GRAY)
     assert [v for _, v in samples] == pytest.approx(PAPER_VWC)
+
+
+def test_the_repository_copy_of_table2_is_the_shared_one() -> None:
+    if not TABLE2_SHARED.is_file():
+        pytest.skip(f"{TABLE2_SHARED} is not beside this checkout")
+    assert TABLE2.read_bytes() == TABLE2_SHARED.read_bytes()
 
 
 def test_order_1_r2_matches_scipy_linregress() -> None:
