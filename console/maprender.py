@@ -6,9 +6,10 @@ navigable, `1`..`9`, `a`..`z` a subfield's soil, `*` path, `R` the robot (an arr
 for its heading with `arrows=True`).
 
 Big grids are shrunk to fit `max_size` by an integer factor f: each character
-stands for an f x f block of cells. A block is `.` only when all its cells are
-navigable, shows the subfield that holds most of it when more than half of it is
-soil, and `#` otherwise; path marks, viewpoints and the robot survive shrinking.
+stands for an f x f block of cells. A block is `.` when any of its cells is navigable
+(the robot's corridor is often a cell or two wide: shrunk away it would leave an
+operator no way to see where the robot can go), else shows the subfield that holds
+more than half of it, else `#`; path marks, viewpoints and the robot survive shrinking.
 """
 
 from __future__ import annotations
@@ -95,14 +96,14 @@ def render_map(
     nav_b = _blocks(fmap.navigable.astype(bool), f, False)
     soil_b = _blocks(soil.astype(np.int16), f, 0)
     cells_in = _blocks(np.ones(shape, bool), f, False).sum(axis=2)
-    navigable = nav_b.sum(axis=2) == cells_in
+    navigable = nav_b.any(axis=2)
 
     labels = [k for k in range(1, len(fmap.subfields) + 1)]
     counts = np.stack([(soil_b == k).sum(axis=2) for k in labels]) if labels else None
     soil_label = np.zeros(navigable.shape, np.int32)
     if counts is not None:
         best = counts.argmax(axis=0)
-        soil_label = np.where(counts.max(axis=0) * 2 > cells_in, best + 1, 0)
+        soil_label = np.where((counts.max(axis=0) * 2 > cells_in) & ~navigable, best + 1, 0)
 
     def any_of(cells: Sequence[Cell]) -> np.ndarray:
         return _blocks(_mask(cells, shape), f, False).any(axis=2)

@@ -62,10 +62,10 @@ def test_heading_arrows() -> None:
 
 
 def test_shrinking_rule() -> None:
-    # 2 x 2 blocks: '.' only if all four navigable; soil label when it holds more than half.
+    # 2 x 2 blocks: '.' if any cell is navigable; else a soil label when it holds more than half.
     nav = np.zeros((4, 8), bool)
     nav[0:2, 0:2] = True  # block (0, 0) all navigable
-    nav[0:2, 2:3] = True  # block (0, 1) half navigable -> '#'
+    nav[0:2, 2:3] = True  # block (0, 1) half navigable -> '.'
     soil = np.zeros((4, 8), np.int16)
     soil[2:4, 0:2] = 1  # block (1, 0): all soil 1
     soil[2:4, 2] = 1
@@ -78,7 +78,7 @@ def test_shrinking_rule() -> None:
     )
     fmap = FieldMap(navigable=nav, cell_mm=10.0, field_mm=(80.0, 40.0), subfields=subs, soil=soil)
     out = render_map(fmap, max_size=(4, 2), legend=False, path=[(3, 7)]).plain
-    assert out.split("\n") == [".###", "11#*"]
+    assert out.split("\n") == ["..##", "11#*"]
 
 
 def test_odd_sizes_shrink_to_fit() -> None:
@@ -138,7 +138,7 @@ def naive_block_char(fmap: FieldMap, r0: int, c0: int, f: int) -> str:
     """The documented shrinking rule, block by block, the slow obvious way."""
     rows, cols = fmap.shape
     cells = [(r, c) for r in range(r0, min(r0 + f, rows)) for c in range(c0, min(c0 + f, cols))]
-    if all(fmap.navigable[r, c] for r, c in cells):
+    if any(fmap.navigable[r, c] for r, c in cells):
         return "."
     counts: dict[int, int] = {}
     for r, c in cells:
