@@ -5,7 +5,8 @@ twins on real pseudo-terminals, the real drivers); `build_from_config` on the ha
 configuration file names (any device given as `"sim"` is simulated). Both return a
 `System`; `await system.start()` starts the engine (which stops the robot first) and
 `await system.close()` stops it, the robot first, then the adapters and the world.
-The store is written on one worker thread, so the engine's loop never waits for an fsync.
+The store is written on one worker thread, so the engine's loop never waits for an fsync, and
+planning runs on another, so the loop never waits for a search of a big map.
 """
 
 from __future__ import annotations
@@ -252,6 +253,12 @@ def _wire(
         closers.append(functools.partial(executor.shutdown, wait=True))
         run_blocking = run_on(executor)
 
+    # Planning on its own thread (not the store's: a long search must not hold up writes), so
+    # an e-stop arriving while a big map is searched is handled at once.
+    planner_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fieldwatch-plan")
+    closers.append(functools.partial(planner_pool.shutdown, wait=True, cancel_futures=True))
+    run_compute = run_on(planner_pool)
+
     localise = None
     map_source = None
     if aerial is not None:
@@ -290,6 +297,7 @@ def _wire(
         report=report,
         map_source=map_source,
         run_blocking=run_blocking,
+        run_compute=run_compute,
     )
     system = System(
         engine=engine,
@@ -307,7 +315,7 @@ def _wire(
 
 
 def run_on(executor: ThreadPoolExecutor) -> Callable[..., Any]:
-    """The engine's `run_blocking`: the call on `executor`, awaited on the running loop."""
+    """The engine's `run_blocking` / `run_compute`: the call on `executor`, awaited on the loop."""
 
     async def run_blocking(fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(executor, fn, *args)

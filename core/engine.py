@@ -269,6 +269,8 @@ class _Stopped(Exception):
 MaybeAwaitable = Any
 RunBlocking = Callable[..., Awaitable[Any]]
 """`run_blocking(fn, *args)` runs a blocking call elsewhere (a worker thread) and awaits it."""
+RunCompute = Callable[..., Awaitable[Any]]
+"""`run_compute(fn, *args)` runs a CPU-heavy pure call (planning) elsewhere and awaits it."""
 # What a failing store raises: turned into a `fault` event, the engine carries on.
 _STORE_ERRORS = (FieldwatchError, ValueError, KeyError, OSError)
 
@@ -292,6 +294,7 @@ class Engine:
         report: Callable[[InspectionResult], MaybeAwaitable] | None = None,
         map_source: Callable[[], MaybeAwaitable] | None = None,
         run_blocking: RunBlocking | None = None,
+        run_compute: RunCompute | None = None,
     ) -> None:
         """`store` is a `core.store.Store` (or None for no persistence). `estimator` maps a BGR
         frame to a `core.moisture.MoistureEstimate` (default: the shipped calibration).
@@ -299,7 +302,9 @@ class Engine:
         `report` gets each inspection result (e.g. to send it over the radio);
         `map_source` returns a fresh FieldMap for `refresh_map`.
         `run_blocking(fn, *args)` (e.g. a one-thread executor) takes store calls off the event
-        loop; None calls the store inline, on the loop."""
+        loop; None calls the store inline, on the loop. `run_compute(fn, *args)` (e.g. another
+        one-thread executor) takes planning (trips, legs, distance fields) off the loop, so a
+        command such as e-stop is handled while a big map is searched; None plans inline."""
         self._fmap = fmap
         self._map_block = map_block(fmap)
         self._robot = robot
@@ -353,6 +358,7 @@ class Engine:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reports: set[asyncio.Future[Any]] = set()
         self._run_blocking = run_blocking
+        self._run_compute = run_compute
         # Every store call in one FIFO with one consumer: the store is used by one thread at a
         # time and writes keep the order they were made in.
         self._store_queue: asyncio.Queue[tuple[str, Callable[[], Any], asyncio.Future[Any] | None]]
@@ -1096,19 +1102,30 @@ class Engine:
         try:
             if start is None:
                 raise PlanError("the robot is not on the map")
-            trip = missions.plan_trip(
-                fmap,
-                start,
-                m.subfields,
-                per_subfield=k,
-                navigable=grid,
-                connectivity=self.settings.connectivity,
+            trip = await self._compute(
+                functools.partial(
+                    missions.plan_trip,
+                    fmap,
+                    start,
+                    m.subfields,
+                    per_subfield=k,
+                    navigable=grid.copy(),
+                    connectivity=self.settings.connectivity,
+                )
             )
         except PlanError as exc:
-            self._fault("planner", f"mission {m.id}: {exc}")
-            self._end_mission(m, "failed", str(exc))
+            if self._stop_reason is None:
+                self._fault("planner", f"mission {m.id}: {exc}")
+                self._end_mission(m, "failed", str(exc))
+                return
+        if self._stop_reason is not None:
+            # An abort or e-stop came while the trip was being planned: it wins.
+            self._end_stopped(m, self._stop_reason)
             return
         preview = await self._preview(fmap, trip, grid)
+        if self._stop_reason is not None:
+            self._end_stopped(m, self._stop_reason)
+            return
         m.legs = len(trip.stops)
         m.leg_paths = [leg.path for _, leg in preview]
         m.leg_paths += [()] * (len(trip.stops) - len(m.leg_paths))
@@ -1145,7 +1162,7 @@ class Engine:
                 arrived = await self._drive(m, stop, grid, planned, seq)
                 if not arrived and stop.subfield is not None:
                     tried.add(stop.cell)
-                    for alt in self._alternatives(stop, grid, tried):
+                    for alt in await self._alternatives(stop, grid, tried):
                         tried.add(alt.cell)
                         if await self._drive(m, alt, grid, None, seq):
                             arrived, stop = True, alt
@@ -1187,18 +1204,30 @@ class Engine:
                             remaining[other] = 0
         except _Stopped as stop_exc:
             # A subfield whose viewpoints were not all seen gets no verdict from an aborted trip.
-            self._command = None
-            self._end_mission(m, stop_exc.state, stop_exc.reason)
-            if stop_exc.state == "failed" and self._robot_state != "fault":
-                self._set_robot_state("idle")
-            elif self._estopped:
-                self._set_robot_state("estopped")
-            elif self._robot_state != "fault":
-                self._set_robot_state("idle")
+            self._end_stopped(m, stop_exc)
             return
         self._command = None
         self._end_mission(m, "done", "low battery" if low_battery else None)
         self._set_robot_state("idle")
+
+    def _end_stopped(self, m: _Mission, stop_exc: _Stopped) -> None:
+        self._command = None
+        self._end_mission(m, stop_exc.state, stop_exc.reason)
+        if stop_exc.state == "failed" and self._robot_state != "fault":
+            self._set_robot_state("idle")
+        elif self._estopped:
+            self._set_robot_state("estopped")
+        elif self._robot_state != "fault":
+            self._set_robot_state("idle")
+
+    async def _compute(self, call: Callable[[], Any]) -> Any:
+        """A pure CPU-heavy call, through `run_compute` when there is one, else inline.
+
+        The call must only read what it is given (copies of anything the loop may change).
+        """
+        if self._run_compute is None:
+            return call()
+        return await self._run_compute(call)
 
     async def _preview(
         self, fmap: FieldMap, trip: Trip, grid: np.ndarray
@@ -1209,8 +1238,10 @@ class Engine:
         pose = self._pose
         for stop in trip.stops:
             try:
-                leg = self._plan(fmap, pose, stop, grid)
+                leg = await self._plan(fmap, pose, stop, grid)
             except PlanError:
+                break
+            if self._stop_reason is not None:
                 break
             legs.append((pose, leg))
             x, y = fmap.cell_center_mm(stop.cell)
@@ -1219,7 +1250,7 @@ class Engine:
             await asyncio.sleep(0)
         return legs
 
-    def _alternatives(self, stop: Stop, grid: np.ndarray, tried: set[Cell]) -> list[Stop]:
+    async def _alternatives(self, stop: Stop, grid: np.ndarray, tried: set[Cell]) -> list[Stop]:
         """Other viewpoints of the stop's subfield, reachable now, nearest first (two at most)."""
         if stop.subfield is None:
             return []
@@ -1227,7 +1258,9 @@ class Engine:
         if here is None:
             return []
         sub = self._fmap.subfield(stop.subfield)
-        dist = planner.distance_field(grid, here, self.settings.connectivity)
+        dist = await self._compute(
+            functools.partial(planner.distance_field, grid.copy(), here, self.settings.connectivity)
+        )
         cands = sorted(
             (int(dist[v]), v)
             for v in ((int(r), int(c)) for r, c in sub.viewpoints)
@@ -1235,15 +1268,19 @@ class Engine:
         )
         return [Stop(v, sub.id, missions.face_heading(self._fmap, sub, v)) for _, v in cands[:2]]
 
-    def _plan(self, fmap: FieldMap, pose: Pose, stop: Stop, grid: np.ndarray) -> Leg:
-        return missions.plan_leg(
-            fmap,
-            pose,
-            stop,
-            navigable=grid,
-            connectivity=self.settings.connectivity,
-            max_leg_mm=self.settings.max_leg_mm,
-            smooth=self.settings.smooth,
+    async def _plan(self, fmap: FieldMap, pose: Pose, stop: Stop, grid: np.ndarray) -> Leg:
+        """A leg planned on a copy of `grid` (the trip may mark cells blocked meanwhile)."""
+        return await self._compute(
+            functools.partial(
+                missions.plan_leg,
+                fmap,
+                pose,
+                stop,
+                navigable=grid.copy(),
+                connectivity=self.settings.connectivity,
+                max_leg_mm=self.settings.max_leg_mm,
+                smooth=self.settings.smooth,
+            )
         )
 
     async def _drive(
@@ -1268,9 +1305,12 @@ class Engine:
                 leg = planned[1]
             if leg is None:
                 try:
-                    leg = self._plan(fmap, self._pose, stop, grid)
+                    leg = await self._plan(fmap, self._pose, stop, grid)
                 except PlanError:
+                    self._check_stop()
                     return False
+                # An abort or e-stop that came while the leg was being planned wins.
+                self._check_stop()
             if 0 < m.leg <= len(m.leg_paths):
                 m.leg_paths[m.leg - 1] = leg.path
             planned = None
