@@ -316,55 +316,59 @@ def _fewest_turns(
     ndirs = 8 if connectivity == 8 else 4
     dirs = np.array(_DIRS[:ndirs])
     rows, cols = grid.shape
-    # Padded copy so diagonal side checks never index outside.
+    # The route's cells grouped by distance from the start, found once (not per layer).
+    route = np.argwhere(on_route)
+    route_d = from_start[route[:, 0], route[:, 1]]
+    order = np.argsort(route_d, kind="stable")
+    route, route_d = route[order], route_d[order]
+    bounds = np.searchsorted(route_d, np.arange(total + 2))
+    # Everything about a route cell's predecessors is found for all cells at once: for
+    # each cell and arrival direction k, the index (within the previous layer) of the
+    # cell it comes from, or -1 when that step is not part of a shortest path.
+    rank = np.arange(len(route), dtype=np.int32) - bounds[route_d].astype(np.int32)
+    rank_grid = np.full((rows + 2, cols + 2), -1, np.int32)
+    rank_grid[route[:, 0] + 1, route[:, 1] + 1] = rank
     free = np.zeros((rows + 2, cols + 2), bool)
     free[1:-1, 1:-1] = grid
-    layer_index = np.full(grid.shape, -1, np.int32)
+    pr, pc = route[:, 0] + 1, route[:, 1] + 1  # padded coordinates: neighbours never wrap
+    dist_pad = np.pad(from_start, 1, constant_values=-2)
+    pred = np.full((len(route), ndirs), -1, np.int32)
+    for k in range(ndirs):
+        dr, dc = int(dirs[k][0]), int(dirs[k][1])
+        sr, sc = pr - dr, pc - dc
+        # On the route and one move nearer the start: the previous layer.
+        ok = rank_grid[sr, sc] >= 0
+        ok &= dist_pad[sr, sc] == route_d - 1
+        if k >= 4:
+            # No corner cutting: both cells beside the diagonal step are free.
+            ok &= free[sr + dr, sc] & free[sr, sc + dc]
+        pred[:, k] = np.where(ok, rank_grid[sr, sc], -1)
     hdir = _heading_dir(heading_deg)
     prev_cost = np.zeros((1, ndirs), np.int32)
     if hdir is not None:
         prev_cost[:] = 1
         prev_cost[0, hdir] = 0
-    layer_index[start] = 0
-    # The route's cells grouped by distance from the start, found once (not per layer).
-    route = np.argwhere(on_route)
-    route = route[np.argsort(from_start[route[:, 0], route[:, 1]], kind="stable")]
-    bounds = np.searchsorted(from_start[route[:, 0], route[:, 1]], np.arange(total + 2))
+    kk = np.arange(ndirs, dtype=np.int8)
     choices: list[np.ndarray] = []
     big = np.int32(1 << 20)
     for d in range(1, total + 1):
-        cells = route[bounds[d] : bounds[d + 1]]
-        layer_index[cells[:, 0], cells[:, 1]] = np.arange(len(cells), dtype=np.int32)
-        cost = np.full((len(cells), ndirs), big, np.int32)
-        choice = np.zeros((len(cells), ndirs), np.int8)
+        p = pred[bounds[d] : bounds[d + 1]]
+        ok = p >= 0
+        j = np.where(ok, p, 0)
         prev_best = prev_cost.min(axis=1)
         prev_arg = prev_cost.argmin(axis=1).astype(np.int8)
-        for k in range(ndirs):
-            dr, dc = dirs[k]
-            src = cells - dirs[k]
-            inside = (src[:, 0] >= 0) & (src[:, 0] < rows) & (src[:, 1] >= 0) & (src[:, 1] < cols)
-            idx = np.where(inside, 0, -1)
-            sr, sc = np.clip(src[:, 0], 0, rows - 1), np.clip(src[:, 1], 0, cols - 1)
-            ok = inside & on_route[sr, sc] & (from_start[sr, sc] == d - 1)
-            if k >= 4:
-                # No corner cutting: both cells beside the diagonal step are free.
-                ok &= free[sr + 1 + dr, sc + 1] & free[sr + 1, sc + 1 + dc]
-            idx = np.where(ok, layer_index[sr, sc], idx)
-            j = idx[ok]
-            straight = prev_cost[j, k]
-            turned = prev_best[j] + 1
-            keep = straight <= turned
-            cost[ok, k] = np.where(keep, straight, turned)
-            choice[ok, k] = np.where(keep, np.int8(k), prev_arg[j])
-        choices.append(choice)
-        prev_cost = cost
+        straight = prev_cost[j, kk]
+        turned = prev_best[j] + 1
+        keep = straight <= turned
+        prev_cost = np.where(ok, np.where(keep, straight, turned), big).astype(np.int32)
+        choices.append(np.where(keep, kk, prev_arg[j]))
     # Walk back from the goal's best arrival direction.
-    gi = int(layer_index[goal])
+    gi = int(rank_grid[goal[0] + 1, goal[1] + 1])
     k = int(np.argmin(prev_cost[gi]))
     path = [goal]
     cell = goal
     for d in range(total, 0, -1):
-        i = int(layer_index[cell])
+        i = int(rank_grid[cell[0] + 1, cell[1] + 1])
         prev_k = int(choices[d - 1][i, k])
         cell = (cell[0] - int(dirs[k][0]), cell[1] - int(dirs[k][1]))
         path.append(cell)
