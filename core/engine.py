@@ -1084,7 +1084,7 @@ class Engine:
                         await self._robot.stop()
                     self._fault("engine", f"mission {m.id} failed: {type(exc).__name__}: {exc}")
                     self._end_mission(m, "failed", f"internal error: {exc}")
-                    self._set_robot_state("idle")
+                    self._set_robot_state("estopped" if self._estopped else "idle")
                 finally:
                     self._current = None
                     self._command = None
@@ -1208,7 +1208,8 @@ class Engine:
             return
         self._command = None
         self._end_mission(m, "done", "low battery" if low_battery else None)
-        self._set_robot_state("idle")
+        # An e-stop that came as the last move completed still holds until reset.
+        self._set_robot_state("estopped" if self._estopped else "idle")
 
     def _end_stopped(self, m: _Mission, stop_exc: _Stopped) -> None:
         self._command = None
