@@ -120,7 +120,9 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
         white[field_px[1] :, :] = 0
         white[:, field_px[0] :] = 0
 
-    navigable = navigable_cells(white, params, (rows, cols))
+    clearance = clearance_px(white)
+    navigable = navigable_cells(white, params, (rows, cols), clearance)
+    free_fine = centre_may_stand(clearance, params)
     if stand is not None:
         # Where the robot stands it fits, even when its cell's centre lies nearer the
         # soil or tape than the robot itself: plans must be able to start there.
@@ -141,6 +143,8 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
         robot=robot,
         dock=dock,
         corners_px=corners,
+        free_fine=free_fine,
+        fine_mm_per_px=float(mpp),
     )
     homography = cv2.getPerspectiveTransform(
         corners.astype(np.float32),
@@ -522,16 +526,45 @@ def _cell_centres_px(shape: tuple[int, int], cell_px: float) -> tuple[np.ndarray
     return np.meshgrid(xs, ys)
 
 
-def navigable_cells(white: np.ndarray, params: AerialParams, shape: tuple[int, int]) -> np.ndarray:
+def clearance_px(white: np.ndarray) -> np.ndarray:
+    """float32 distance (pixels, centre to centre) from each pixel to the nearest non-path one.
+
+    Beyond the image counts as not path.
+    """
+    padded = cv2.copyMakeBorder(white, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    return cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+
+
+def centre_may_stand(clearance: np.ndarray, params: AerialParams) -> np.ndarray:
+    """bool per rectified pixel: the robot's disc plus clearance fits wherever in the pixel
+    its centre stands.
+
+    The inflated-obstacle layer at the image's own resolution (what `navigable_cells`
+    samples at cell centres), kept in the map so that straight legs can be checked
+    finer than the cells: a segment touching only such pixels keeps the footprint on path.
+    """
+    # A pixel's distance is centre to centre; the edge of path lies half a pixel nearer, and
+    # a point of the pixel up to half its diagonal away from its centre.
+    margin_px = 0.5 + math.sqrt(0.5)
+    need_mm = params.robot_mm / 2.0 + params.clearance_mm
+    return (clearance - margin_px) * params.mm_per_px >= need_mm
+
+
+def navigable_cells(
+    white: np.ndarray,
+    params: AerialParams,
+    shape: tuple[int, int],
+    clearance: np.ndarray | None = None,
+) -> np.ndarray:
     """(rows, cols) bool: enough path in the cell and the robot's disc fits on path around it.
 
     The footprint is checked once for the whole image with a distance transform
-    (inflation as in a costmap), then sampled at the cell centres.
+    (inflation as in a costmap, `clearance_px`, passed in when already computed), then
+    sampled at the cell centres.
     """
     rows, cols = shape
     mpp = params.mm_per_px
-    padded = cv2.copyMakeBorder(white, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    dist = clearance_px(white) if clearance is None else clearance
     mx, my = _cell_centres_px(shape, params.cell_mm / mpp)
     at_centre = cv2.remap(dist, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
     # A pixel's distance is centre to centre; the edge of path lies half a pixel nearer.

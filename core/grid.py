@@ -59,6 +59,45 @@ class FieldMap:
     """(4, 2) float: the field's corners in the source image, top-left first, clockwise."""
     sensors: dict[str, Cell] = field(default_factory=dict)
     """Subfield id -> cell of its sensor, when known."""
+    free_fine: np.ndarray | None = None
+    """(H, W) bool at `fine_mm_per_px`: the robot's centre may stand at this pixel (its
+    footprint, clearance included, fits on path). The costmap layer `navigable` was
+    sampled from; smoothing tests straight legs on it. Pixel (i, j) covers field mm
+    [j, j + 1) x [i, i + 1) times `fine_mm_per_px`. None when unknown (maps read from JSON)."""
+    fine_mm_per_px: float | None = None
+    """Side of one `free_fine` pixel in field millimetres."""
+
+    @property
+    def fine_per_cell(self) -> float | None:
+        """`free_fine` pixels per cell side, when the map has the fine layer."""
+        if self.free_fine is None or not self.fine_mm_per_px:
+            return None
+        return self.cell_mm / self.fine_mm_per_px
+
+    def fine_free(self, navigable: np.ndarray | None = None) -> np.ndarray | None:
+        """The fine layer with the pixels of cells blocked in `navigable` removed.
+
+        `navigable` is this map's grid with cells found blocked since (a trip's stalls):
+        a cell navigable here but not there is closed on the fine layer too. Pixels are
+        assigned to the cell holding their centre. None when the map has no fine layer.
+        """
+        fine = self.free_fine
+        if fine is None or self.fine_mm_per_px is None:
+            return None
+        if navigable is None:
+            return fine
+        blocked = self.navigable & ~np.asarray(navigable, bool)
+        if not blocked.any():
+            return fine
+        rows, cols = self.shape
+        mpp = self.fine_mm_per_px
+        ri = np.minimum(
+            ((np.arange(fine.shape[0]) + 0.5) * mpp // self.cell_mm).astype(int), rows - 1
+        )
+        ci = np.minimum(
+            ((np.arange(fine.shape[1]) + 0.5) * mpp // self.cell_mm).astype(int), cols - 1
+        )
+        return fine & ~blocked[np.ix_(ri, ci)]
 
     @property
     def shape(self) -> tuple[int, int]:

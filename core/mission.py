@@ -244,7 +244,11 @@ def plan_leg(
         raise PlanError("no navigable cell left on the map")
     path = planner.shortest_path(grid, start, stop.cell, connectivity, heading_deg=pose.heading_deg)
     if smooth and len(path) > 2:
-        path = planner.smooth_path(path, grid)
+        # Straight legs are checked on the map's fine layer when it has one (closed where
+        # this trip found cells blocked), else on the cells.
+        path = planner.smooth_path(
+            path, grid, fine=fmap.fine_free(grid), fine_per_cell=fmap.fine_per_cell
+        )
     commands: list[Command] = []
     heading = pose.heading_deg
     cx, cy = fmap.cell_center_mm(start)
@@ -277,23 +281,32 @@ def partial(command: Command, done: float) -> Command:
 def cell_ahead(fmap: FieldMap, pose: Pose, path: Sequence[Cell]) -> Cell | None:
     """The cell the robot was driving into: the next cell of `path` after the one it is in.
 
-    Falls back to the cell one cell length ahead along the heading when the pose is not on
-    the path.
+    Falls back to the cells ahead along the heading (0.75 to 1.75 cell lengths) when the
+    pose is not on a waypoint of the path (mid-way along a long smoothed leg), or when that
+    next cell is not navigable: a leg checked on the map's fine layer may cut across cells
+    that are not, and marking one of those blocked would change nothing. A navigable cell
+    ahead is preferred; else the first one ahead on the grid.
     """
     here = fmap.cell_at_mm(pose.x_mm, pose.y_mm)
     cells = [_cell(c) for c in path]
     if here in cells:
         i = cells.index(here)
         if i + 1 < len(cells):
-            return _first_step_towards(here, cells[i + 1])
+            step = _first_step_towards(here, cells[i + 1])
+            if not fmap.in_bounds(step) or fmap.navigable[step]:
+                return step
     h = math.radians(pose.heading_deg)
+    ahead_cells: list[Cell] = []
     for k in (0.75, 1.25, 1.75):
         ahead = fmap.cell_at_mm(
             pose.x_mm + k * fmap.cell_mm * math.cos(h), pose.y_mm - k * fmap.cell_mm * math.sin(h)
         )
-        if ahead != here and fmap.in_bounds(ahead):
+        if ahead != here and fmap.in_bounds(ahead) and ahead not in ahead_cells:
+            ahead_cells.append(ahead)
+    for ahead in ahead_cells:
+        if fmap.navigable[ahead]:
             return ahead
-    return None
+    return ahead_cells[0] if ahead_cells else None
 
 
 def _first_step_towards(a: Cell, b: Cell) -> Cell:

@@ -85,9 +85,14 @@ def test_smoothed_routes_stay_on_the_path(scene_map) -> None:
             pa = np.array(fmap.cell_center_mm(a))
             pb = np.array(fmap.cell_center_mm(b))
             pts = pa + t * (pb - pa)
-            # Densely sampled, the straight leg stays on navigable cells and on the real path.
-            cells = np.floor(pts[:, ::-1] / fmap.cell_mm).astype(int)
-            assert fmap.navigable[cells[:, 0], cells[:, 1]].all()
+            # Densely sampled, the straight leg stays where the map lets the robot's centre
+            # stand (its fine layer, one pixel at either end aside: those are the cell
+            # centres the grid admits) and on the real path.
+            assert fmap.free_fine is not None and fmap.fine_mm_per_px is not None
+            mpp = fmap.fine_mm_per_px
+            inner = np.minimum(np.hypot(*(pts - pa).T), np.hypot(*(pts - pb).T)) > mpp * 1.01
+            px = np.floor(pts[inner][:, ::-1] / mpp).astype(int)
+            assert fmap.free_fine[px[:, 0], px[:, 1]].all()
             assert (truth.centre_line_distance_mm(pts) < truth.path_mm / 2).all()
 
 
