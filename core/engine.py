@@ -14,6 +14,7 @@ import contextlib
 import dataclasses
 import functools
 import inspect
+import itertools
 import json
 import logging
 import math
@@ -1348,7 +1349,16 @@ class Engine:
             return False
         if abs(normalize_deg(start.heading_deg - p.heading_deg)) > 0.1:
             return False
-        return all(bool(grid[c]) for c in planner.trace(leg.path))
+        # Only cells found blocked on this trip can spoil it: a leg checked on the map's fine
+        # layer may cross cells that were never navigable.
+        blocked = self._fmap.navigable & ~grid
+        if not blocked.any():
+            return True
+        for a, b in itertools.pairwise(leg.path):
+            cells = planner.line_cells(a, b)
+            if blocked[cells[:, 0], cells[:, 1]].any():
+                return False
+        return True
 
     async def _execute(self, m: _Mission, leg: Leg, seq: list[int]) -> MoveOutcome | None:
         """Run a leg's commands; None when all completed, else the outcome that did not."""

@@ -32,8 +32,16 @@ def paper() -> tuple[FieldMap, AerialTruth]:
     return fmap, truth
 
 
-async def _rig(fmap: FieldMap) -> tuple[Engine, FakeRobot, ManualClock, list[dict]]:
+async def _rig(
+    fmap: FieldMap, calls: list[str] | None = None
+) -> tuple[Engine, FakeRobot, ManualClock, list[dict]]:
     clock = ManualClock()
+
+    async def counted(fn, *args):  # inline, counting the planning calls by name
+        assert calls is not None
+        calls.append(getattr(getattr(fn, "func", fn), "__name__", "?"))
+        return fn(*args)
+
     x, y = fmap.cell_center_mm(fmap.dock)
     robot = FakeRobot(clock, fmap, Pose(x, y, 90.0))
     camera = FakeCamera(robot, {s.id: 10.0 for s in fmap.subfields})
@@ -47,6 +55,7 @@ async def _rig(fmap: FieldMap) -> tuple[Engine, FakeRobot, ManualClock, list[dic
         camera=camera,
         clock=clock,
         settings=EngineSettings(alarm=POLICY, heartbeat_s=0.0),
+        run_compute=counted if calls is not None else None,
     )
     assert engine.settings.smooth  # the default
     events: list[dict] = []
@@ -67,13 +76,17 @@ def rotations_between(robot: FakeRobot, a: int, b: int) -> int:
 
 async def test_the_engine_drives_the_diagonal_in_a_few_straight_legs(paper) -> None:
     fmap, truth = paper
-    engine, robot, clock, events = await _rig(fmap)
+    calls: list[str] = []
+    engine, robot, clock, events = await _rig(fmap, calls)
     try:
         r = await engine.handle({"id": 1, "cmd": "inspect", "subfield": "S2", "quick": True})
         assert r["ok"], r
         await wait_for(
             lambda: any(e["kind"] == "inspection" for e in events) and not engine.busy, clock
         )
+        # The trip, then each leg once: the previewed legs were driven as planned (a leg
+        # across cells that are not navigable is still valid when nothing was blocked).
+        assert calls == ["plan_trip", "plan_leg", "plan_leg"], calls
         verdict = next(e for e in events if e["kind"] == "inspection")
         assert verdict["subfield"] == "S2" and verdict["verdict"] == "confirmed", verdict
         # There and back: dock -> S2 viewpoint -> dock, a few turns each way (the staircase
