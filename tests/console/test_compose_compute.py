@@ -1,0 +1,54 @@
+"""The composition root plans on its own worker thread, not on the loop nor the store's thread."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from console.compose import build_simulated
+from console.engine_client import InProcessClient
+from core import mission
+
+pytestmark = pytest.mark.timeout(90)
+WAIT_S = 30.0
+
+
+async def test_trip_and_legs_are_planned_on_the_planning_thread(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    seen: list[tuple[str, str]] = []
+
+    def recording(name: str, fn: Any) -> Any:
+        def wrapper(*args: Any, **kw: Any) -> Any:
+            seen.append((name, threading.current_thread().name))
+            return fn(*args, **kw)
+
+        return wrapper
+
+    monkeypatch.setattr(mission, "plan_trip", recording("plan_trip", mission.plan_trip))
+    monkeypatch.setattr(mission, "plan_leg", recording("plan_leg", mission.plan_leg))
+    system = build_simulated(50.0, tmp_path)
+    await system.start()
+    try:
+        client = InProcessClient(system.engine)
+        await client.connect()
+        reply = await client.command({"id": 1, "cmd": "inspect", "subfield": "S2", "quick": True})
+        assert reply["ok"], reply
+        async with asyncio.timeout(WAIT_S):
+            async for ev in client.events():
+                if ev["kind"] == "mission" and ev["state"] in ("started", "failed"):
+                    assert ev["state"] == "started", ev
+                    break
+        await client.command({"id": 2, "cmd": "abort"})
+    finally:
+        await system.close()
+    names = {name for name, _ in seen}
+    assert {"plan_trip", "plan_leg"} <= names
+    threads = {thread for _, thread in seen}
+    assert all(t.startswith("fieldwatch-plan") for t in threads), threads
+    # Closed with the system: no planning thread is left behind.
+    assert not any(t.name.startswith("fieldwatch-plan") for t in threading.enumerate())
