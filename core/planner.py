@@ -315,35 +315,23 @@ def _fewest_turns(
     to_goal = distance_field(grid, goal, connectivity)
     on_route = (from_start >= 0) & (to_goal >= 0) & (from_start + to_goal == total)
     ndirs = 8 if connectivity == 8 else 4
-    dirs = np.array(_DIRS[:ndirs])
     rows, cols = grid.shape
-    # The route's cells grouped by distance from the start, found once (not per layer).
+    width = cols + 2
+    # Flat indices into the grid framed by one blocked cell, so neighbours never wrap.
+    free = np.zeros((rows + 2, width), bool)
+    free[1:-1, 1:-1] = grid
+    free_flat = free.ravel()
+    offs = np.array([dr * width + dc for dr, dc in _DIRS[:ndirs]], np.intp)
+    side_r = np.array([dr * width for dr, _ in _DIRS[4:ndirs]], np.intp)
+    side_c = np.array([dc for _, dc in _DIRS[4:ndirs]], np.intp)
+    # The route's cells grouped by distance from the start; within a layer in increasing
+    # flat order (argwhere is row-major and the sort stable), so a layer is searchable.
     route = np.argwhere(on_route)
     route_d = from_start[route[:, 0], route[:, 1]]
     order = np.argsort(route_d, kind="stable")
-    route, route_d = route[order], route_d[order]
-    bounds = np.searchsorted(route_d, np.arange(total + 2))
-    # Everything about a route cell's predecessors is found for all cells at once: for
-    # each cell and arrival direction k, the index (within the previous layer) of the
-    # cell it comes from, or -1 when that step is not part of a shortest path.
-    rank = np.arange(len(route), dtype=np.int32) - bounds[route_d].astype(np.int32)
-    rank_grid = np.full((rows + 2, cols + 2), -1, np.int32)
-    rank_grid[route[:, 0] + 1, route[:, 1] + 1] = rank
-    free = np.zeros((rows + 2, cols + 2), bool)
-    free[1:-1, 1:-1] = grid
-    pr, pc = route[:, 0] + 1, route[:, 1] + 1  # padded coordinates: neighbours never wrap
-    dist_pad = np.pad(from_start, 1, constant_values=-2)
-    pred = np.full((len(route), ndirs), -1, np.int32)
-    for k in range(ndirs):
-        dr, dc = int(dirs[k][0]), int(dirs[k][1])
-        sr, sc = pr - dr, pc - dc
-        # On the route and one move nearer the start: the previous layer.
-        ok = rank_grid[sr, sc] >= 0
-        ok &= dist_pad[sr, sc] == route_d - 1
-        if k >= 4:
-            # No corner cutting: both cells beside the diagonal step are free.
-            ok &= free[sr + dr, sc] & free[sr, sc + dc]
-        pred[:, k] = np.where(ok, rank_grid[sr, sc], -1)
+    flat = ((route[order, 0] + 1) * width + route[order, 1] + 1).astype(np.intp)
+    bounds = np.searchsorted(route_d[order], np.arange(total + 2))
+    del route, route_d, order
     hdir = _heading_dir(heading_deg)
     prev_cost = np.zeros((1, ndirs), np.int32)
     if hdir is not None:
@@ -352,10 +340,17 @@ def _fewest_turns(
     kk = np.arange(ndirs, dtype=np.int8)
     choices: list[np.ndarray] = []
     big = np.int32(1 << 20)
+    prev = flat[bounds[0] : bounds[1]]
     for d in range(1, total + 1):
-        p = pred[bounds[d] : bounds[d + 1]]
-        ok = p >= 0
-        j = np.where(ok, p, 0)
+        cells = flat[bounds[d] : bounds[d + 1]]
+        # Arriving along k comes from cells - offs[k]: a step of a shortest path when that
+        # cell is in the previous layer, and, for a diagonal, neither side cell is blocked.
+        src = cells[:, None] - offs
+        pos = np.minimum(np.searchsorted(prev, src), len(prev) - 1)
+        ok = prev[pos] == src
+        if ndirs == 8:
+            ok[:, 4:] &= free_flat[cells[:, None] - side_r] & free_flat[cells[:, None] - side_c]
+        j = np.where(ok, pos, 0)
         prev_best = prev_cost.min(axis=1)
         prev_arg = prev_cost.argmin(axis=1).astype(np.int8)
         straight = prev_cost[j, kk]
@@ -363,16 +358,16 @@ def _fewest_turns(
         keep = straight <= turned
         prev_cost = np.where(ok, np.where(keep, straight, turned), big).astype(np.int32)
         choices.append(np.where(keep, kk, prev_arg[j]))
+        prev = cells
     # Walk back from the goal's best arrival direction.
-    gi = int(rank_grid[goal[0] + 1, goal[1] + 1])
-    k = int(np.argmin(prev_cost[gi]))
+    here = (goal[0] + 1) * width + goal[1] + 1
+    k = int(np.argmin(prev_cost[int(np.searchsorted(prev, here))]))
     path = [goal]
-    cell = goal
     for d in range(total, 0, -1):
-        i = int(rank_grid[cell[0] + 1, cell[1] + 1])
+        i = int(np.searchsorted(flat[bounds[d] : bounds[d + 1]], here))
         prev_k = int(choices[d - 1][i, k])
-        cell = (cell[0] - int(dirs[k][0]), cell[1] - int(dirs[k][1]))
-        path.append(cell)
+        here -= int(offs[k])
+        path.append((here // width - 1, here % width - 1))
         k = prev_k
     path.reverse()
     return path
