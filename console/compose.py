@@ -273,9 +273,13 @@ def _wire(
     elif config.field.image is not None:
         image_path = config.field.image
 
-        def map_source() -> FieldMap:
+        def build_from_image() -> FieldMap:
             fresh = build_field_map(read_image(image_path), params)
             return dataclasses.replace(fresh, sensors=sensors_cells)
+
+        async def map_source() -> FieldMap:
+            # Reading and analysing the photo takes tens of ms: not on the engine's loop.
+            return await asyncio.to_thread(build_from_image)
 
     report = _reporter(feed, net.report_address) if net.report_address else None
     values: dict[str, Any] = {}

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from console.compose import build_simulated
+from console.compose import build_from_config, build_simulated
 from console.engine_client import InProcessClient
 from core import mission
 
@@ -52,3 +52,34 @@ async def test_trip_and_legs_are_planned_on_the_planning_thread(
     assert all(t.startswith("fieldwatch-plan") for t in threads), threads
     # Closed with the system: no planning thread is left behind.
     assert not any(t.name.startswith("fieldwatch-plan") for t in threading.enumerate())
+
+
+async def test_refresh_map_from_an_image_is_built_off_the_loop(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from test_compose import _config
+
+    from console import compose
+    from core.config import load_config
+
+    seen: list[str] = []
+    real = compose.build_field_map
+
+    def recording(*args: Any, **kw: Any) -> Any:
+        seen.append(threading.current_thread().name)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(compose, "build_field_map", recording)
+    config = load_config(_config(tmp_path))
+    system = build_from_config(config, speed=20.0)
+    await system.start()
+    try:
+        client = InProcessClient(system.engine)
+        await client.connect()
+        reply = await client.command({"id": 1, "cmd": "refresh_map"})
+        assert reply["ok"] and reply["subfields"] == 5, reply
+        # The first map is built while composing (no loop yet); the refresh on a worker.
+        assert len(seen) == 2 and seen[1] != threading.main_thread().name, seen
+        assert system.engine.field_map.free_fine is not None
+    finally:
+        await system.close()
