@@ -350,6 +350,12 @@ def _fit_sides(quad: np.ndarray, points: np.ndarray, tol_scale: float) -> np.nda
         if (p - centre) @ normal < 0:
             normal = -normal
         lines.append((p + (0.5 * normal if tol_scale == 0.0 else 0.0), direction))
+    return _intersect_sides(lines)
+
+
+def _intersect_sides(lines: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
+    """The four corners where consecutive side lines (point, direction) meet; None when two
+    neighbouring sides are parallel."""
     corners = []
     for i in range(4):
         p1, d1 = lines[i - 1]
@@ -418,16 +424,9 @@ def _edge_quad(value: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
         edge = base[rows] + where[:, None] * n[None, :]
         vx, vy, x, y = cv2.fitLine(edge.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
         lines.append((np.array([x, y], np.float64), np.array([vx, vy], np.float64)))
-    corners = []
-    for i in range(4):
-        p1, d1 = lines[i - 1]
-        p2, d2 = lines[i]
-        m = np.array([d1, -d2]).T
-        if abs(np.linalg.det(m)) < 1e-9:
-            return None
-        s, _t = np.linalg.solve(m, p2 - p1)
-        corners.append(p1 + s * d1)
-    out = np.array(corners)
+    out = _intersect_sides(lines)
+    if out is None:
+        return None
     if np.max(np.linalg.norm(out - quad, axis=1)) > 3.0 * _PROFILE_IN_PX:
         return None
     return out
