@@ -19,9 +19,9 @@ import json
 import logging
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -29,6 +29,7 @@ from core import mission as missions
 from core import planner
 from core.clock import Clock, SystemClock
 from core.devices import Camera, MoveOutcome, RobotLink, SensorFeed
+from core.engine_settings import EngineSettings
 from core.errors import DeviceError, FieldwatchError, InputError, PlanError
 from core.events import (
     ActiveMission,
@@ -53,160 +54,30 @@ from core.events import (
 )
 from core.grid import Cell, FieldMap, Pose, field_map_to_dict
 from core.mission import InspectionResult, Leg, Stop, Trip, ViewpointValue
-from core.motion import Command, apply, normalize_deg
+from core.motion import Command, normalize_deg
 from core.sensors import (
     AlarmChange,
-    AlarmPolicy,
     AlarmTracker,
     SensorReading,
     SensorSample,
     SensorSpec,
     convert,
 )
-
-if TYPE_CHECKING:
-    from core.config import Config
+from core.store_queue import RunBlocking, StoreQueue
+from core.subscription import Subscription
+from core.trip import (
+    FINAL_STATES,
+    MissionKind,
+    MissionRun,
+    TripStopped,
+    advance,
+    describe_outcome,
+)
 
 log = logging.getLogger("fieldwatch.engine")
 
-MissionKind = Literal["inspect", "dock"]
 # Events kept in the store's event log; readings and poses have tables (or are too many).
 _STORED_KINDS = frozenset({"alarm", "mission", "inspection", "link", "fault", "state", "map"})
-_FINAL = frozenset({"done", "aborted", "failed", "interrupted"})
-
-
-@dataclass(frozen=True)
-class EngineSettings:
-    """How the engine behaves; the composition root fills it from the configuration."""
-
-    alarm: AlarmPolicy = field(default_factory=AlarmPolicy)
-    auto_dispatch: bool = True
-    cooldown_s: float = 6 * 3600.0
-    """After a false alarm, no automatic re-dispatch of that subfield for this long..."""
-    refall_margin_pct: float = 5.0
-    """...unless its sensor falls this much below the reading that raised the alarm."""
-    viewpoints: int = 3
-    """Viewpoints per inspected subfield; `quick` uses one."""
-    quick: bool = False
-    camera_timeout_s: float = 5.0
-    camera_retries: int = 2
-    """Further attempts after a failed grab, before the viewpoint counts as `no frame`."""
-    camera_retry_delay_s: float = 1.0
-    low_battery_v: float = 10.5
-    battery_poll_s: float = 60.0
-    heartbeat_s: float = 5.0
-    """Ping the robot this often while it is idle (0: never), to notice a dead link."""
-    max_leg_mm: float | None = 500.0
-    connectivity: int = 8
-    smooth: bool = True
-    max_replans: int = 8
-    """Per leg: stalls (or corrections after re-localising) before the stop is given up."""
-    relocalise_tolerance_mm: float = 20.0
-    relocalise_tolerance_deg: float = 8.0
-    """After a leg, a re-localised pose further than this from the stop (or from facing the
-    soil) gets a correcting leg."""
-    tick_s: float = 1.0
-    """Period of the housekeeping task (stale readings, cooldown expiry, battery, heartbeat)."""
-    history_step_s: float = 60.0
-    history_len: int = 240
-    subscriber_queue: int = 10_000
-    """Events a subscriber may have unread before it is dropped."""
-    batch_max: int = 2000
-    finished_kept: int = 20
-    """Finished missions listed in the snapshot."""
-    history_kept: int = 500
-    """Inspection results kept in memory for the `history` command when there is no store."""
-
-    @classmethod
-    def from_config(cls, config: Config, **overrides: Any) -> EngineSettings:
-        """The settings a `core.config.Config` asks for (keyword overrides win)."""
-        spec = config.robot.spec
-        values: dict[str, Any] = {
-            "alarm": config.alarm,
-            "auto_dispatch": config.dispatch.auto,
-            "cooldown_s": config.dispatch.cooldown_s,
-            "refall_margin_pct": config.dispatch.refall_margin_pct,
-            "viewpoints": config.moisture.viewpoints,
-            "quick": config.moisture.quick,
-            "camera_timeout_s": config.camera.timeout_s,
-            "camera_retries": config.camera.retries,
-            "low_battery_v": spec.low_battery_v,
-            "heartbeat_s": spec.heartbeat_s,
-            "max_leg_mm": spec.max_leg_mm,
-        }
-        values.update(overrides)
-        return cls(**values)
-
-
-class Subscription:
-    """One subscriber's bounded event queue; an async iterator of event messages.
-
-    A subscriber that lets more than `maxsize` events pile up is dropped: its iteration
-    ends (after `dropped` is set) and the engine never waits for it.
-    """
-
-    _END: Any = object()
-
-    def __init__(self, maxsize: int, on_close: Callable[[Subscription], None]) -> None:
-        self.maxsize = maxsize
-        self._queue: asyncio.Queue[Any] = asyncio.Queue()
-        self._on_close = on_close
-        self.closed = False
-        self.dropped: str | None = None
-        """Why the engine dropped this subscription (None while open or closed by its owner)."""
-
-    def offer(self, message: Message) -> bool:
-        if self.closed:
-            return False
-        if self._queue.qsize() >= self.maxsize:
-            self._end(f"more than {self.maxsize} events unread")
-            return False
-        self._queue.put_nowait(message)
-        return True
-
-    def _end(self, dropped: str | None) -> None:
-        if self.closed:
-            return
-        self.closed = True
-        self.dropped = dropped
-        while not self._queue.empty():
-            self._queue.get_nowait()
-        self._queue.put_nowait(self._END)
-        self._on_close(self)
-
-    def close(self) -> None:
-        """Stop receiving events."""
-        self._end(None)
-
-    def pending(self) -> int:
-        return self._queue.qsize()
-
-    def get_nowait(self) -> Message:
-        """The next event if one is waiting; raises `EOFError` when ended, `LookupError` if none."""
-        if self._queue.empty():
-            raise LookupError("no event waiting")
-        item = self._queue.get_nowait()
-        if item is self._END:
-            self._queue.put_nowait(self._END)
-            raise EOFError(self.dropped or "subscription closed")
-        return item
-
-    async def get(self) -> Message:
-        """The next event; raises `EOFError` when the subscription has ended."""
-        item = await self._queue.get()
-        if item is self._END:
-            self._queue.put_nowait(self._END)
-            raise EOFError(self.dropped or "subscription closed")
-        return item
-
-    def __aiter__(self) -> AsyncIterator[Message]:
-        return self
-
-    async def __anext__(self) -> Message:
-        try:
-            return await self.get()
-        except EOFError:
-            raise StopAsyncIteration from None
 
 
 @dataclass
@@ -227,53 +98,10 @@ class _Sub:
     last: InspectionResult | None = None
 
 
-@dataclass
-class _Mission:
-    id: int
-    subfields: list[str]
-    kind: MissionKind = "inspect"
-    state: str = "queued"
-    reason: str | None = None
-    quick: set[str] = field(default_factory=set)
-    """Subfields asked for in quick mode (one viewpoint)."""
-    leg: int = 0
-    legs: int = 0
-    leg_paths: list[tuple[Cell, ...]] = field(default_factory=list)
-    """The planned path of every leg of the trip, replaced when a leg is replanned."""
-    viewpoints: tuple[Cell, ...] = ()
-    driven: list[Cell] = field(default_factory=list)
-    done_subfields: set[str] = field(default_factory=set)
-
-    @property
-    def path(self) -> tuple[Cell, ...]:
-        """The whole trip's route as planned now."""
-        out: list[Cell] = []
-        for leg in self.leg_paths:
-            out.extend(leg[1:] if out and leg and leg[0] == out[-1] else leg)
-        return tuple(out)
-
-    @property
-    def leg_path(self) -> tuple[Cell, ...]:
-        i = self.leg - 1
-        return self.leg_paths[i] if 0 <= i < len(self.leg_paths) else ()
-
-
-class _Stopped(Exception):
-    """The running trip must end now (abort, e-stop, link lost)."""
-
-    def __init__(self, state: str, reason: str) -> None:
-        super().__init__(reason)
-        self.state = state
-        self.reason = reason
-
-
 MaybeAwaitable = Any
-RunBlocking = Callable[..., Awaitable[Any]]
-"""`run_blocking(fn, *args)` runs a blocking call elsewhere (a worker thread) and awaits it."""
+_DEFAULT_SETTINGS = EngineSettings()
 RunCompute = Callable[..., Awaitable[Any]]
 """`run_compute(fn, *args)` runs a CPU-heavy pure call (planning) elsewhere and awaits it."""
-# What a failing store raises: turned into a `fault` event, the engine carries on.
-_STORE_ERRORS = (FieldwatchError, ValueError, KeyError, OSError)
 
 
 class Engine:
@@ -289,7 +117,7 @@ class Engine:
         camera: Camera | None = None,
         store: Any = None,
         clock: Clock | None = None,
-        settings: EngineSettings = EngineSettings(),
+        settings: EngineSettings = _DEFAULT_SETTINGS,
         estimator: Callable[[np.ndarray], Any] | None = None,
         localise: Callable[[], MaybeAwaitable] | None = None,
         report: Callable[[InspectionResult], MaybeAwaitable] | None = None,
@@ -337,9 +165,9 @@ class Engine:
         self._pose: Pose = _safe_pose(robot) or _dock_pose(fmap)
         self._battery: float | None = None
         self._command: Command | None = None
-        self._missions: dict[int, _Mission] = {}
+        self._missions: dict[int, MissionRun] = {}
         self._queue: deque[int] = deque()
-        self._current: _Mission | None = None
+        self._current: MissionRun | None = None
         self._finished: deque[int] = deque()
         self._history: deque[InspectionResult] = deque(maxlen=settings.history_kept)
         self._local_ids = 0
@@ -347,7 +175,7 @@ class Engine:
         self._pending: list[SensorReading] = []
         self._pending_flag = asyncio.Event()
         self._wake_runner = asyncio.Event()
-        self._stop_reason: _Stopped | None = None
+        self._stop_reason: TripStopped | None = None
         self._estopped = False
         self._robot_lock = asyncio.Lock()
         self._tasks: list[asyncio.Task[Any]] = []
@@ -358,13 +186,8 @@ class Engine:
         self._started = False
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reports: set[asyncio.Future[Any]] = set()
-        self._run_blocking = run_blocking
         self._run_compute = run_compute
-        # Every store call in one FIFO with one consumer: the store is used by one thread at a
-        # time and writes keep the order they were made in.
-        self._store_queue: asyncio.Queue[tuple[str, Callable[[], Any], asyncio.Future[Any] | None]]
-        self._store_queue = asyncio.Queue()
-        self._store_task: asyncio.Task[None] | None = None
+        self._stores = StoreQueue(store, run_blocking, self._store_failed)
         self._mission_lock = asyncio.Lock()
         self.readings_total = 0
         """Readings accepted since start (for monitoring and benchmarks)."""
@@ -377,8 +200,7 @@ class Engine:
             return
         self._started = True
         self._loop = asyncio.get_running_loop()
-        if self._store is not None and self._run_blocking is not None:
-            self._store_task = asyncio.create_task(self._store_worker(), name="engine store")
+        self._stores.start()
         # Before anything else can move: whatever the robot was doing when we died, it stops.
         try:
             await self._robot.stop()
@@ -388,7 +210,7 @@ class Engine:
             self._fault("robot", f"could not stop the robot at start: {exc}")
         if self._store is not None:
             now = self._clock.now()
-            for mid in await self._store_await("mark_interrupted", now) or []:
+            for mid in await self._stores.call("mark_interrupted", now) or []:
                 await self._remember_interrupted(int(mid))
                 self._publish(MissionEvent(now, int(mid), "interrupted", reason="engine restarted"))
             await self._restore_inspections()
@@ -406,7 +228,7 @@ class Engine:
 
     async def stop(self) -> None:
         """Stop the robot and the engine's tasks; pending readings are stored first."""
-        self._stop_reason = self._stop_reason or _Stopped("aborted", "engine stopped")
+        self._stop_reason = self._stop_reason or TripStopped("aborted", "engine stopped")
         current = self._current  # cancelling the runner clears it
         with contextlib.suppress(Exception):
             await self._robot.stop()
@@ -424,7 +246,7 @@ class Engine:
         for mid in list(self._queue):
             self._end_mission(self._missions[mid], "aborted", "engine stopped")
         self._queue.clear()
-        await self._drain_store()
+        await self._stores.drain()
         for sub in list(self._subscribers):
             sub.close()
         self._started = False
@@ -556,7 +378,7 @@ class Engine:
         # The flags first (no await in between, so the robot hears it no later), so the
         # trip cannot start another move while the e-stop is on its way; then the robot.
         self._estopped = True
-        self._stop_reason = _Stopped("aborted", "e-stop")
+        self._stop_reason = TripStopped("aborted", "e-stop")
         try:
             await self._robot.estop()
         except Exception as exc:  # whatever the adapter did, the engine itself stops all motion
@@ -573,7 +395,7 @@ class Engine:
         queued = bool(self._queue)
         if running:
             # Set before the stop goes out, so the move it cuts short is read as an abort.
-            self._stop_reason = _Stopped("aborted", reason)
+            self._stop_reason = TripStopped("aborted", reason)
         try:
             await self._robot.stop()
         except Exception as exc:  # the mission still ends: the stop flag is set already
@@ -904,13 +726,13 @@ class Engine:
         events = [(e.time_s, e.to_message()) for _, e in alarms]
         payloads = [("alarm", t, _payload(m)) for t, m in events]
         if hasattr(self._store, "add_batch"):
-            await self._store_await("add_batch", readings, [ch for ch, _ in alarms], payloads)
+            await self._stores.call("add_batch", readings, [ch for ch, _ in alarms], payloads)
             return
-        self._store_call("add_readings", readings)
+        self._stores.put("add_readings", readings)
         for (ch, _), (kind, t, payload) in zip(alarms, payloads, strict=True):
-            self._store_call("add_alarm", ch)
-            self._store_call("add_event", kind, t, payload)
-        await self._store_await("sync")  # a no-op in the queue: everything before it is done
+            self._stores.put("add_alarm", ch)
+            self._stores.put("add_event", kind, t, payload)
+        await self._stores.call("sync")  # a no-op in the queue: everything before it is done
 
     async def _on_alarm(self, sub: _Sub, ch: AlarmChange, *, stored: bool = True) -> None:
         self._publish(
@@ -998,7 +820,7 @@ class Engine:
                 waiting.subfields.extend(fresh)
                 if quick:
                     waiting.quick.update(fresh)
-                self._store_call("set_mission_subfields", waiting.id, list(waiting.subfields))
+                self._stores.put("set_mission_subfields", waiting.id, list(waiting.subfields))
                 self._publish(
                     MissionEvent(self._clock.now(), waiting.id, "queued", tuple(waiting.subfields)),
                     stored=True,
@@ -1015,13 +837,13 @@ class Engine:
         *,
         kind: MissionKind = "inspect",
         quick: set[str] | None = None,
-    ) -> _Mission:
+    ) -> MissionRun:
         now = self._clock.now()
-        mid = await self._store_await("create_mission", list(subfields), now)
+        mid = await self._stores.call("create_mission", list(subfields), now)
         if mid is None:  # no store, or it failed: number missions ourselves, never reusing one
             self._local_ids = max([self._local_ids, *self._missions]) + 1
             mid = self._local_ids
-        m = _Mission(int(mid), list(subfields), kind=kind, quick=set(quick or ()))
+        m = MissionRun(int(mid), list(subfields), kind=kind, quick=set(quick or ()))
         self._missions[m.id] = m
         self._queue.append(m.id)
         self._publish(MissionEvent(now, m.id, "queued", tuple(m.subfields)), stored=True)
@@ -1035,15 +857,15 @@ class Engine:
             self._end_mission(self._missions[mid], state, reason)
         self._queue.clear()
 
-    def _end_mission(self, m: _Mission, state: str, reason: str | None) -> None:
+    def _end_mission(self, m: MissionRun, state: str, reason: str | None) -> None:
         """Move a mission to a final state: memory, store, subscribers."""
-        if m.state in _FINAL:
+        if m.state in FINAL_STATES:
             return
         store_state = state
         event_state = "finished" if state == "done" else state
         m.state = store_state
         m.reason = reason
-        self._store_call("set_mission_state", m.id, store_state, reason, self._clock.now())
+        self._stores.put("set_mission_state", m.id, store_state, reason, self._clock.now())
         for sid in m.subfields:
             if sid not in m.done_subfields:
                 self._subs[sid].raised_by = None
@@ -1059,9 +881,9 @@ class Engine:
     async def _remember_interrupted(self, mid: int) -> None:
         """A mission a crash left behind, listed among the finished ones: clients attaching
         after the restart must see it, not only those connected when the event went out."""
-        stored = await self._store_await("mission", mid)
+        stored = await self._stores.call("mission", mid)
         subfields = list(stored.subfields) if stored is not None else []
-        self._missions[mid] = _Mission(
+        self._missions[mid] = MissionRun(
             mid, subfields, state="interrupted", reason="engine restarted"
         )
         self._finished.append(mid)
@@ -1090,10 +912,10 @@ class Engine:
                     self._current = None
                     self._command = None
 
-    async def _run(self, m: _Mission) -> None:
+    async def _run(self, m: MissionRun) -> None:
         now = self._clock.now()
         m.state = "running"
-        self._store_call("set_mission_state", m.id, "running", None, now)
+        self._stores.put("set_mission_state", m.id, "running", None, now)
         await self._locate()
         grid = self._fmap.navigable.copy()
         fmap = self._fmap
@@ -1171,7 +993,7 @@ class Engine:
                             break
                 if stop.subfield is None:
                     if not arrived:
-                        raise _Stopped("failed", "the dock cannot be reached")
+                        raise TripStopped("failed", "the dock cannot be reached")
                     continue
                 sid = stop.subfield
                 if arrived:
@@ -1203,7 +1025,7 @@ class Engine:
                                 cut_short="low battery",
                             )
                             remaining[other] = 0
-        except _Stopped as stop_exc:
+        except TripStopped as stop_exc:
             # A subfield whose viewpoints were not all seen gets no verdict from an aborted trip.
             self._end_stopped(m, stop_exc)
             return
@@ -1212,7 +1034,7 @@ class Engine:
         # An e-stop that came as the last move completed still holds until reset.
         self._set_robot_state("estopped" if self._estopped else "idle")
 
-    def _end_stopped(self, m: _Mission, stop_exc: _Stopped) -> None:
+    def _end_stopped(self, m: MissionRun, stop_exc: TripStopped) -> None:
         self._command = None
         self._end_mission(m, stop_exc.state, stop_exc.reason)
         if stop_exc.state == "failed" and self._robot_state != "fault":
@@ -1287,7 +1109,7 @@ class Engine:
 
     async def _drive(
         self,
-        m: _Mission,
+        m: MissionRun,
         stop: Stop,
         grid: np.ndarray,
         planned: tuple[Pose, Leg] | None,
@@ -1295,7 +1117,7 @@ class Engine:
     ) -> bool:
         """Drive to `stop`; True when there, False when it cannot be reached.
 
-        Raises _Stopped on abort, e-stop or a lost link.
+        Raises TripStopped on abort, e-stop or a lost link.
         """
         fmap = self._fmap
         replans = 0
@@ -1333,7 +1155,7 @@ class Engine:
                         f"stalled driving into cell {list(ahead)}: marked blocked, replanning",
                     )
             else:
-                self._fault("robot", f"{_describe(outcome)}: replanning")
+                self._fault("robot", f"{describe_outcome(outcome)}: replanning")
             replans += 1
             clean = False
             if replans > self.settings.max_replans:
@@ -1360,7 +1182,7 @@ class Engine:
                 return False
         return True
 
-    async def _execute(self, m: _Mission, leg: Leg, seq: list[int]) -> MoveOutcome | None:
+    async def _execute(self, m: MissionRun, leg: Leg, seq: list[int]) -> MoveOutcome | None:
         """Run a leg's commands; None when all completed, else the outcome that did not."""
         for cmd in leg.commands:
             self._check_stop()
@@ -1388,13 +1210,13 @@ class Engine:
                 self._set_robot_state("fault")
                 self._fault("robot", f"link lost during mission {m.id}: {exc}")
                 self._cancel_queued("failed", "robot link lost")
-                raise _Stopped("failed", f"robot link lost: {exc}") from None
-            self._pose = _advance(self._pose, cmd, outcome)
+                raise TripStopped("failed", f"robot link lost: {exc}") from None
+            self._pose = advance(self._pose, cmd, outcome)
             cell = self._cell()
             if not m.driven or m.driven[-1] != cell:
                 m.driven.append(cell)
             seq[0] += 1
-            self._store_call("add_leg", m.id, seq[0], outcome, self._pose, self._clock.now())
+            self._stores.put("add_leg", m.id, seq[0], outcome, self._pose, self._clock.now())
             self._publish_robot()
             if not outcome.completed:
                 self._command = None
@@ -1404,7 +1226,7 @@ class Engine:
                     "estopped",
                 ):
                     self._check_stop()
-                    raise _Stopped("aborted", outcome.reason or "stopped")
+                    raise TripStopped("aborted", outcome.reason or "stopped")
                 return outcome
         self._command = None
         return None
@@ -1485,7 +1307,7 @@ class Engine:
 
     def _conclude(
         self,
-        m: _Mission,
+        m: MissionRun,
         sid: str,
         values: Sequence[ViewpointValue],
         frames: Sequence[np.ndarray | None] | None = None,
@@ -1509,7 +1331,7 @@ class Engine:
             sub.cooldown_until = result.time_s + self.settings.cooldown_s
             sub.cooldown_ref = result.sensor_vwc_pct
         fr = list(frames) if frames and len(frames) == len(result.viewpoints) else []
-        self._store_call("add_inspection", result, fr)
+        self._stores.put("add_inspection", result, fr)
         self._publish(InspectionEvent(result), stored=True)
         if self._report is not None:
             try:
@@ -1527,7 +1349,7 @@ class Engine:
             self._fault("report", f"verdict not reported: {fut.exception()}")
 
     async def _restore_inspections(self) -> None:
-        rows = await self._store_await("inspections", None, self.settings.history_kept) or []
+        rows = await self._stores.call("inspections", None, self.settings.history_kept) or []
         for row in rows:
             vals = tuple(
                 ViewpointValue(
@@ -1576,7 +1398,7 @@ class Engine:
         for sub in self._subs.values():
             ch = sub.tracker.check(now)
             if ch is not None:
-                self._store_call("add_alarm", ch)
+                self._stores.put("add_alarm", ch)
                 await self._on_alarm(sub, ch)
             elif sub.tracker.state == "dry" and now >= (sub.cooldown_until or math.inf):
                 await self._maybe_dispatch(sub, sub.tracker.vwc_pct)
@@ -1636,7 +1458,7 @@ class Engine:
         message = event.to_message()
         kind = message["kind"]
         if (stored if stored is not None else kind in _STORED_KINDS) and self._store is not None:
-            self._store_call("add_event", kind, event.time_s, _payload(message))
+            self._stores.put("add_event", kind, event.time_s, _payload(message))
         for sub in list(self._subscribers):
             sub.offer(message)
 
@@ -1668,92 +1490,12 @@ class Engine:
         self._publish(FaultEvent(self._clock.now(), source, message))
 
     # -- the store ----------------------------------------------------------------------------
-    #
-    # Without `run_blocking` every call runs inline, as it is made. With it, every call (read
-    # or write) goes into one queue that one task drains in order through `run_blocking`, so
-    # the loop never waits for an fsync: `_store_call` does not wait for the call,
-    # `_store_await` does (for a result, or to know a write is on disk).
-
-    def _store_call(self, method: str, *args: Any) -> None:
-        """Have the store do `method(*args)` (in order, after every call made before)."""
-        call = self._store_bound(method, args)
-        if call is None:
-            return
-        if self._store_task is None:
-            self._store_inline(method, call)
-        else:
-            self._store_queue.put_nowait((method, call, None))
-
-    async def _store_await(self, method: str, *args: Any) -> Any:
-        """`method(*args)`'s result once it (and every call made before it) has run; None when
-        there is no store or it failed (a `fault` event says why). `sync` waits only."""
-        call = self._store_bound(method, args)
-        if call is None:
-            return None
-        if self._store_task is None:
-            return self._store_inline(method, call)
-        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
-        self._store_queue.put_nowait((method, call, fut))
-        # Shielded: a caller cancelled (engine stop) leaves the write to finish in the queue.
-        return await asyncio.shield(fut)
-
-    def _store_bound(self, method: str, args: tuple[Any, ...]) -> Callable[[], Any] | None:
-        if self._store is None:
-            return None
-        if method == "sync":
-            return lambda: None
-        fn = getattr(self._store, method, None)
-        return None if fn is None else functools.partial(fn, *args)
-
-    def _store_inline(self, method: str, call: Callable[[], Any]) -> Any:
-        try:
-            return call()
-        except _STORE_ERRORS as exc:
-            self._store_failed(method, exc)
-            return None
 
     def _store_failed(self, method: str, exc: BaseException) -> None:
         """A failing store raises a fault event instead of stopping the engine."""
         log.error("store.%s failed: %s", method, exc)
         if method != "add_event":
             self._publish(FaultEvent(self._clock.now(), "store", f"{method}: {exc}"))
-
-    async def _store_worker(self) -> None:
-        """The one consumer of the store queue: each call in turn, through `run_blocking`."""
-        assert self._run_blocking is not None
-        queue = self._store_queue
-        while True:
-            method, call, fut = await queue.get()
-            try:
-                value = await self._run_blocking(call)
-            except _STORE_ERRORS as exc:
-                self._store_failed(method, exc)
-                value = None
-            except Exception as exc:  # a bug or a closed store: the caller hears of it
-                if fut is None:
-                    log.exception("store.%s failed", method)
-                    self._store_failed(method, exc)
-                elif not fut.done():
-                    fut.set_exception(exc)
-                queue.task_done()
-                continue
-            if fut is not None and not fut.done():
-                fut.set_result(value)
-            queue.task_done()
-
-    async def _drain_store(self) -> None:
-        """Wait until every store call made so far has run, then end the store task."""
-        task = self._store_task
-        if task is None:
-            return
-        try:
-            await self._store_queue.join()
-        finally:
-            # Calls made from now on run inline: the worker thread is idle.
-            self._store_task = None
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
 
     def _cell(self) -> Cell:
         return self._fmap.cell_at_mm(self._pose.x_mm, self._pose.y_mm)
@@ -1782,16 +1524,6 @@ def _ok(cid: Any, **fields: Any) -> Message:
 
 def _err(cid: Any, error: str) -> Message:
     return {"type": "reply", "id": cid, "ok": False, "error": error}
-
-
-def _advance(pose: Pose, cmd: Command, outcome: MoveOutcome) -> Pose:
-    """Dead reckoning: the pose after what was actually executed of `cmd`."""
-    return apply(pose, missions.partial(cmd, outcome.done))
-
-
-def _describe(outcome: MoveOutcome) -> str:
-    what = outcome.command
-    return f"{type(what).__name__.lower()} stopped early ({outcome.reason or 'no reason'})"
 
 
 def _safe_pose(robot: RobotLink) -> Pose | None:
