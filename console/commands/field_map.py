@@ -19,7 +19,8 @@ from core.grid import FieldMap, field_map_to_dict
 from core.imageio import read_image
 
 
-def _positive(text: str) -> float:
+def positive_number(text: str) -> float:
+    """An argparse type: a finite number greater than zero."""
     try:
         value = float(text)
     except ValueError:
@@ -87,11 +88,14 @@ def add_aerial_options(p: argparse.ArgumentParser) -> None:
         help="inner size of the taped field in mm (default 2000x1600)",
     )
     p.add_argument(
-        "--cell-mm", type=_positive, default=d.cell_mm, help="grid cell side in mm (default 50)"
+        "--cell-mm",
+        type=positive_number,
+        default=d.cell_mm,
+        help="grid cell side in mm (default 50)",
     )
     p.add_argument(
         "--robot-mm",
-        type=_positive,
+        type=positive_number,
         default=d.robot_mm,
         help="robot footprint diameter in mm (default 160)",
     )
@@ -110,7 +114,7 @@ def add_aerial_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--mm-per-px",
-        type=_positive,
+        type=positive_number,
         default=d.mm_per_px,
         help="resolution of the rectified field image (default 5)",
     )

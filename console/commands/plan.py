@@ -10,7 +10,7 @@ import sys
 import numpy as np
 from rich.console import Console
 
-from console.commands.field_map import add_aerial_options, params_from_args
+from console.commands.field_map import add_aerial_options, params_from_args, positive_number
 from console.maprender import render_map
 from console.output import print_json
 from core.aerial import AerialParams, analyse_field
@@ -43,16 +43,6 @@ def parse_to(text: str) -> Cell | str:
     if not m:
         raise argparse.ArgumentTypeError(f"expected R,C or a subfield such as S3, got {text!r}")
     return (int(m.group(1)), int(m.group(2)))
-
-
-def positive_mm(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected millimetres, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number of mm, got {text!r}")
-    return value
 
 
 def degrees(text: str) -> float:
@@ -105,7 +95,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--max-leg-mm",
-        type=positive_mm,
+        type=positive_number,
         default=None,
         metavar="MM",
         help="split straight legs longer than this",
