@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import heapq
 import itertools
 import time
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import Protocol
 
@@ -99,6 +101,9 @@ class ManualClock:
     With `auto=True` (the default) a driver task jumps time to the next sleeper's deadline
     whenever nothing else on the event loop is ready to run, so code that sleeps for hours
     completes at once, in order, and tests never wait on wall time.
+
+    Work on a real thread (an executor) leaves the loop idle while it runs; wrap its await
+    in `held()` so virtual time stands still until it is back instead of racing ahead.
     """
 
     def __init__(self, start: float = DEFAULT_EPOCH, *, auto: bool = True) -> None:
@@ -109,6 +114,7 @@ class ManualClock:
         self._driver: asyncio.Task[None] | None = None
         self._wake: asyncio.Event | None = None
         self._driver_loop: asyncio.AbstractEventLoop | None = None
+        self._holds = 0
 
     def now(self) -> float:
         return self._now
@@ -152,6 +158,17 @@ class ManualClock:
         self._set(max(self._now, end))
         await _settle()
 
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        """While inside, the auto driver does not move time (real work is in progress)."""
+        self._holds += 1
+        try:
+            yield
+        finally:
+            self._holds -= 1
+            if self._wake is not None:
+                self._wake.set()
+
     def _set(self, t: float) -> None:
         self._now = max(self._now, t)
         while self._sleepers and self._sleepers[0][0] <= self._now:
@@ -174,11 +191,11 @@ class ManualClock:
         assert self._wake is not None
         while True:
             self._drop_cancelled()
-            if not self._sleepers:
+            if not self._sleepers or self._holds:
                 self._wake.clear()
                 await self._wake.wait()
                 continue
-            if await _idle():
+            if await _idle() and not self._holds:
                 self._drop_cancelled()
                 if self._sleepers:
                     self._set(self._sleepers[0][0])

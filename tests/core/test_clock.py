@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 from datetime import UTC, datetime
 
@@ -127,3 +128,19 @@ async def test_cancelled_sleep_does_not_block_time() -> None:
     await clock.sleep(1)
     assert clock.now() - DEFAULT_EPOCH == 1.0
     assert clock.sleepers == 0
+
+
+async def test_a_held_clock_stands_still_while_a_thread_works() -> None:
+    clock = ManualClock()
+    gate = threading.Event()
+    t0 = clock.now()
+    sleeper = asyncio.create_task(clock.sleep(10.0))
+    with clock.held():
+        work = asyncio.get_running_loop().run_in_executor(None, gate.wait, 10.0)
+        # The loop is idle while the thread blocks; without the hold time would jump.
+        await asyncio.sleep(0.05)
+        assert clock.now() == t0 and not sleeper.done()
+        gate.set()
+        assert await work
+    await asyncio.wait_for(sleeper, 5.0)
+    assert clock.now() == t0 + 10.0

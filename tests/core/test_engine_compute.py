@@ -32,10 +32,13 @@ class HeldCompute:
     """A `run_compute` on a real one-thread executor whose call number `hold` waits on a gate.
 
     The worker thread blocks on a `threading.Event` before it plans: a planner made as slow
-    as a search of a huge map, without depending on the machine's speed.
+    as a search of a huge map, without depending on the machine's speed. While a call runs
+    on the thread the test's virtual clock is held, as it would stand still in the real world
+    for a plan taking no time: virtual time must not outrun the thread on a loaded machine.
     """
 
     def __init__(self, hold: int) -> None:
+        self.clock: ManualClock | None = None
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="test-plan")
         self.hold = hold
         self.calls = 0
@@ -55,11 +58,17 @@ class HeldCompute:
         held = self.calls == self.hold
         self.calls += 1
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self.pool, self._run, held, fn, *args)
+        work = loop.run_in_executor(self.pool, self._run, held, fn, *args)
+        if held or self.clock is None:
+            # The held plan stands for one that takes hours: the clock runs on meanwhile.
+            return await work
+        with self.clock.held():
+            return await work
 
 
 async def _rig(compute: HeldCompute) -> tuple[Engine, FakeRobot, ManualClock, list[dict]]:
     clock = ManualClock()
+    compute.clock = clock
     fmap = make_field()
     robot = FakeRobot(clock, fmap, dock_pose(fmap))
     engine = Engine(

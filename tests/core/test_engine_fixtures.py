@@ -10,7 +10,9 @@ real ptys live with the simulated world. The tests at the bottom check the fakes
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Iterable
 
@@ -26,6 +28,8 @@ from core.sensors import SensorSample, SensorSpec
 from hardware.sim.soil_image import render_soil
 
 CELL_MM = 50.0
+# Real seconds a wait may take: generous for a loaded 2-core machine, far below the test timeout.
+WAIT_WALL_S = 60.0
 ROWS, COLS = 32, 40
 DOCK: Cell = (30, 19)
 # The soil quadrants (rows, cols inclusive) in reading order: S1 top-left ... S4 bottom-right.
@@ -305,14 +309,27 @@ def cells_visited(trace: list[Pose], fmap: FieldMap) -> set[Cell]:
 
 
 async def wait_for(
-    pred: Callable[[], bool], clock: ManualClock, limit_s: float = 3600.0, step_s: float = 0.1
+    pred: Callable[[], bool],
+    clock: ManualClock,
+    limit_s: float = 3600.0,
+    step_s: float = 0.1,
+    *,
+    wall_s: float = WAIT_WALL_S,
 ) -> None:
-    """Let virtual time run (in `step_s` steps) until `pred()` holds; fail after `limit_s`."""
-    t0 = clock.now()
+    """Let virtual time run (in `step_s` steps) until `pred()` holds.
+
+    Fails after `limit_s` of virtual time or `wall_s` of real time, whichever comes first:
+    a step can stand still in virtual time while real threads work (see `ManualClock.held`).
+    """
+    t0, wall_end = clock.now(), time.monotonic() + wall_s
     while not pred():
         if clock.now() - t0 > limit_s:
             raise AssertionError(f"condition not met within {limit_s} s of virtual time")
-        await clock.sleep(step_s)
+        left = wall_end - time.monotonic()
+        if left <= 0:
+            raise AssertionError(f"condition not met within {wall_s} s of real time")
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(clock.sleep(step_s), left)
 
 
 # -- the fakes do what they say ----------------------------------------------------------------
