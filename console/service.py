@@ -2,10 +2,22 @@
 
 Each client first gets the engine's snapshot, then every event, one JSON object per line;
 it may send commands (one per line) and gets exactly one reply to each, matched by `id`.
+
+An `estop` line is acted on as soon as it is read: it goes to the engine at once, is never
+queued behind the connection's other commands nor counted against any cap, and is always
+answered with its `id`. Every other command of a connection takes effect in the order sent:
+one queue per connection, run one at a time by that connection's worker, while its lines
+go on being read (so an e-stop sent after a slow command is still seen at once). Each
+command carries the e-stop latch's generation from when it arrived, so a `reset` clears
+only the e-stops pressed before it.
+
 A client can never hold the engine up: the engine queues its events without waiting, and
 a client is disconnected when its unsent output passes `max_buffer` bytes, when it leaves a
 quarter of that unread for `stall_s`, or when its queue in the engine passes its limit.
-Malformed lines and unknown commands get `ok: false` and the connection stays open.
+Malformed lines (not JSON, not UTF-8, nested too deeply, too long) and unknown commands get
+`ok: false` and the connection stays open. At most `max_clients` are connected at once;
+the next one gets one `{"type": "error", ...}` line and is closed. Each client's process
+and user (`SO_PEERCRED`) are logged with every command that moves or stops the robot.
 """
 
 from __future__ import annotations
@@ -14,6 +26,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import os
 import socket
 import stat
@@ -21,7 +34,13 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-from console.socket_client import SocketClient  # noqa: F401  (older import path of the client)
+from console.socket_client import (  # noqa: F401  (SocketClient: older import path)
+    SocketClient,
+    check_private_dir,
+    default_socket_path,
+    is_private,
+    peer_credentials,
+)
 from core.engine import Engine, Subscription
 from core.errors import FieldwatchError, InputError
 
@@ -33,7 +52,14 @@ DEFAULT_MAX_BUFFER = 4 << 20
 """Bytes a client may leave unread on its socket before it is dropped."""
 DEFAULT_MAX_LINE = 64 << 10
 """Longest command line accepted; longer ones are answered `ok: false` and skipped."""
-_MAX_IN_FLIGHT = 32
+DEFAULT_MAX_CLIENTS = 64
+"""Clients connected at once; the next one is told so and closed."""
+MAX_WAITING = 32
+"""Commands (other than estop) one connection may have waiting for replies."""
+BACKLOG = 256
+"""Connections the kernel holds for us until they are accepted."""
+STEERING = frozenset({"inspect", "abort", "estop", "reset", "dock"})
+"""Commands that move or stop the robot: logged with who sent them."""
 _READ_CHUNK = 64 << 10
 
 
@@ -46,16 +72,6 @@ def encode(message: Any) -> bytes:
     return (json.dumps(message, separators=(",", ":"), allow_nan=False) + "\n").encode()
 
 
-def default_socket_path() -> Path:
-    """`$XDG_RUNTIME_DIR/fieldwatch.sock` when that is set (systemd user services, logins),
-    else `/tmp/fieldwatch-$USER.sock`."""
-    runtime = os.environ.get("XDG_RUNTIME_DIR", "")
-    if runtime and Path(runtime).is_absolute():
-        return Path(runtime) / "fieldwatch.sock"
-    user = os.environ.get("USER") or str(os.getuid())
-    return Path("/tmp") / f"fieldwatch-{user}.sock"
-
-
 class _Client:
     """One connected client: its subscription, its writer, and the tasks serving it."""
 
@@ -65,15 +81,25 @@ class _Client:
         reader: asyncio.StreamReader,
         writer: asyncio.StreamWriter,
         number: int,
+        cred: tuple[int, int, int] | None,
     ) -> None:
         self.service = service
         self.reader = reader
         self.writer = writer
-        self.name = f"client {number}"
+        self.cred = cred
+        """(pid, uid, gid) of the client's process, from `SO_PEERCRED` (None: not known)."""
+        who = f" (pid {cred[0]}, uid {cred[1]})" if cred is not None else ""
+        self.name = f"client {number}{who}"
         self.sub: Subscription | None = None
         self.closed = False
         self.drop_reason: str | None = None
-        self.commands: set[asyncio.Task[None]] = set()
+        self.queue: deque[tuple[Any, int, tuple[asyncio.Task[None], ...]]] = deque()
+        """Commands waiting (the first one running): (command, latch generation, e-stops
+        that arrived before it)."""
+        self._wake = asyncio.Event()
+        self._estops: set[asyncio.Task[None]] = set()
+        self._unpressed = 0
+        """E-stops of this client handed to the engine that have not pressed the latch yet."""
 
     def send(self, message: Any) -> bool:
         """Queue one line on the socket without waiting; drop the client when it lags."""
@@ -112,14 +138,17 @@ class _Client:
         if not self.send(snapshot):
             return
         pump = asyncio.create_task(self._pump(), name=f"{self.name} events")
+        worker = asyncio.create_task(self._work(engine), name=f"{self.name} commands")
         try:
             await self._read_commands(engine)
         finally:
-            pump.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await pump
-            for t in list(self.commands):
-                t.cancel()
+            # The queued commands go with the connection (nobody is left to hear their
+            # replies); its e-stops do not: they always run to the end.
+            for task in (pump, worker):
+                task.cancel()
+            for task in (pump, worker):
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
             self.close()
 
     def backlog(self) -> int:
@@ -190,25 +219,102 @@ class _Client:
                     self.send(_refuse(f"line longer than {limit} bytes"))
                     continue
                 if line.strip():
-                    self._command(engine, line)
+                    self._arrived(engine, line)
 
-    def _command(self, engine: Engine, line: bytes) -> None:
-        if len(self.commands) >= _MAX_IN_FLIGHT:
-            self.send(_refuse(f"more than {_MAX_IN_FLIGHT} commands waiting for replies"))
+    def _arrived(self, engine: Engine, line: bytes) -> None:
+        """One command line, as it is read: e-stops go to the engine now, the rest in order."""
+        try:
+            cmd = json.loads(line)
+        except (ValueError, UnicodeDecodeError) as exc:
+            self.send(_refuse(f"malformed command line: {_one_line(exc)}"))
             return
-        # Each command runs on its own, so a slow one (reset, refresh_map) never holds up
-        # an e-stop sent after it; replies are matched by id.
-        task = asyncio.create_task(self._reply(engine, line))
-        self.commands.add(task)
-        task.add_done_callback(self.commands.discard)
+        except RecursionError:
+            self.send(_refuse("malformed command line: nested too deeply"))
+            return
+        if isinstance(cmd, dict) and cmd.get("cmd") == "estop":
+            self._estop(engine, cmd)
+            return
+        if len(self.queue) >= MAX_WAITING:
+            self.send(
+                _refuse(f"more than {MAX_WAITING} commands waiting for replies", _reply_id(cmd))
+            )
+            return
+        # What the operator had seen of the latch when this was sent: the engine's count,
+        # plus this connection's own e-stops sent before it that have yet to press it.
+        seen = engine.latch_generation + self._unpressed
+        self.queue.append((cmd, seen, tuple(t for t in self._estops if not t.done())))
+        self._wake.set()
 
-    async def _reply(self, engine: Engine, line: bytes) -> None:
-        reply = await engine.handle_line(line)
+    def _estop(self, engine: Engine, cmd: dict[str, Any]) -> None:
+        log.info("%s: estop (id %s)", self.name, _show_id(cmd))
+        self._unpressed += 1
+        task = asyncio.create_task(self._run_estop(engine, cmd), name=f"{self.name} estop")
+        self._estops.add(task)
+        task.add_done_callback(self._estops.discard)
+        self.service._track(task)
+
+    async def _run_estop(self, engine: Engine, cmd: dict[str, Any]) -> None:
+        # The engine presses its latch before its first await, in this same step.
+        self._unpressed -= 1
+        reply = await engine.handle(cmd)
         self.send(reply)
 
+    async def _work(self, engine: Engine) -> None:
+        """Run this client's commands one at a time, in the order they came."""
+        while True:
+            while not self.queue:
+                self._wake.clear()
+                await self._wake.wait()
+            cmd, seen, estops_before = self.queue[0]
+            if estops_before:
+                # An e-stop sent before this command takes effect before it, whole.
+                await asyncio.wait(estops_before)
+            name = cmd.get("cmd") if isinstance(cmd, dict) else None
+            steering = isinstance(name, str) and name in STEERING
+            if steering:
+                log.info("%s: %s (id %s)", self.name, name, _show_id(cmd))
+            try:
+                reply = await engine.handle(cmd, seen_latch=seen)
+            except Exception as exc:  # handle() never raises; if it ever did, the queue goes on
+                log.exception("%s: command failed", self.name)
+                reply = _refuse(f"internal error: {type(exc).__name__}", _reply_id(cmd))
+            finally:
+                self.queue.popleft()
+            if steering and not reply.get("ok"):
+                log.info(
+                    "%s: %s (id %s) refused: %s", self.name, name, _show_id(cmd), reply.get("error")
+                )
+            self.send(reply)
 
-def _refuse(error: str) -> dict[str, Any]:
-    return {"type": "reply", "id": None, "ok": False, "error": error}
+
+def _reply_id(cmd: Any) -> Any:
+    """The `id` a reply to `cmd` carries: its own when it is a JSON number or string."""
+    cid = cmd.get("id") if isinstance(cmd, dict) else None
+    if isinstance(cid, bool) or not isinstance(cid, (int, str, float)):
+        return None
+    if isinstance(cid, float) and not math.isfinite(cid):
+        return None
+    return cid
+
+
+def _show_id(cmd: dict[str, Any]) -> str:
+    cid = _reply_id(cmd)
+    return "none" if cid is None else json.dumps(cid)[:40]
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())[:200]
+
+
+def _refuse(error: str, cid: Any = None) -> dict[str, Any]:
+    return {"type": "reply", "id": cid, "ok": False, "error": error}
+
+
+def _too_many(limit: int) -> dict[str, Any]:
+    return {
+        "type": "error",
+        "error": f"too many clients ({limit}): the service is full, try again later",
+    }
 
 
 class Service:
@@ -224,7 +330,10 @@ class Service:
         max_line: int = DEFAULT_MAX_LINE,
         max_events: int | None = None,
         stall_s: float = 5.0,
+        max_clients: int = DEFAULT_MAX_CLIENTS,
     ) -> None:
+        if max_clients < 1:
+            raise InputError(f"max_clients {max_clients}: expected 1 or more")
         self.engine = engine
         self.path = Path(socket_path)
         self.mode = mode
@@ -238,20 +347,38 @@ class Service:
         self._clients: set[_Client] = set()
         self._count = 0
         self._inode: int | None = None
+        self.max_clients = max_clients
+        """Clients connected at once; the next one gets an error line and is closed."""
         self.drops: deque[str] = deque(maxlen=100)
         """Why clients were disconnected by the service, latest last."""
+        self.refused = 0
+        """Connections turned away because `max_clients` were connected."""
+        self._estops: set[asyncio.Task[None]] = set()
 
     @property
     def clients(self) -> int:
         """Clients connected now."""
         return len(self._clients)
 
+    def _track(self, task: asyncio.Task[None]) -> None:
+        """Hold an e-stop's task until it is done, whatever becomes of its client."""
+        self._estops.add(task)
+        task.add_done_callback(self._estops.discard)
+
     async def start(self) -> Service:
-        """Listen on the socket (created with `mode`); refuse a socket a live service holds."""
+        """Listen on the socket (created with `mode`); refuse a socket a live service holds.
+
+        The default socket's private directory (`/tmp/fieldwatch-<uid>`) is created 0700 when
+        missing and refused when it is a symlink, someone else's, or open to group or others.
+        """
+        if is_private(self.path):
+            check_private_dir(self.path.parent, create=True)
         await self._clear_stale()
         old = os.umask(0o777 & ~self.mode)
         try:
-            self._server = await asyncio.start_unix_server(self._accept, path=str(self.path))
+            self._server = await asyncio.start_unix_server(
+                self._accept, path=str(self.path), backlog=BACKLOG
+            )
         except OSError as exc:
             raise ServiceError(f"{self.path}: cannot listen ({exc.strerror or exc})") from None
         finally:
@@ -290,7 +417,21 @@ class Service:
 
     async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._count += 1
-        client = _Client(self, reader, writer, self._count)
+        cred = peer_credentials(writer.get_extra_info("socket"))
+        if len(self._clients) >= self.max_clients:
+            self.refused += 1
+            who = f" (pid {cred[0]}, uid {cred[1]})" if cred is not None else ""
+            log.warning(
+                "client %d%s refused: %d clients connected already",
+                self._count,
+                who,
+                len(self._clients),
+            )
+            # One line, then closed: close() still sends what was written.
+            writer.write(encode(_too_many(self.max_clients)))
+            writer.close()
+            return
+        client = _Client(self, reader, writer, self._count, cred)
         self._clients.add(client)
         log.info("%s connected (%d now)", client.name, len(self._clients))
         try:
@@ -310,6 +451,9 @@ class Service:
         server.close()
         for client in list(self._clients):
             client.close("service stopping")
+        if self._estops:
+            # E-stops under way finish at the engine, even as the service goes.
+            await asyncio.wait(set(self._estops), timeout=2.0)
         with contextlib.suppress(Exception):
             await asyncio.wait_for(server.wait_closed(), 2.0)
         with contextlib.suppress(OSError):
