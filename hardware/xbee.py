@@ -14,11 +14,20 @@ XOFF = 0x13
 _ESCAPED = frozenset((START, ESCAPE, XON, XOFF))
 _ESCAPE_RE = re.compile(rb"[\x7e\x7d\x11\x13]")
 
-MAX_FRAME_DATA = 1024
-"""Longest frame data the decoder accepts; a longer length field is treated as corruption.
+MAX_FRAME_DATA = 20 + 256
+"""Longest frame data the decoder accepts (276 bytes); a longer length field is corruption.
 
-XBee radios carry at most a few hundred bytes per frame, so a larger length means
-the decoder locked onto a byte that is not a frame start.
+The largest API frames Digi documents for the radios fieldwatch speaks to carry the
+largest RF payload: NP (Maximum Packet Payload Bytes) is at most 0xFF = 255 on Zigbee
+firmware (S2, S2C, XBee 3; fragmentation included) and 256 on the 900HP DigiMesh
+radios. The biggest header in front of that payload is the 0x11 Explicit Addressing
+Command frame's 20 bytes (0x91 Explicit Rx Indicator: 18, 0x90 Receive Packet: 12);
+every other frame type (IO samples, AT and remote AT, route records, node
+identification) is far shorter. So no radio sends more than 20 + 256 bytes of frame
+data, and a longer length field means the decoder locked onto a byte that is not a
+frame start. The bound is also what a noise burst can cost in API mode 1: a bogus
+start byte whose length field is plausible holds later frames back until at most
+this many bytes (plus 4) have arrived and its checksum has failed.
 """
 
 ANALOG_CHANNELS = ("AD0", "AD1", "AD2", "AD3")
@@ -61,8 +70,12 @@ class FrameDecoder:
 
     Chunks may be split anywhere. Bytes before a start byte, frames with a bad
     checksum and (in mode 2) frames cut short by the next start byte are dropped
-    and counted; decoding resumes at the next start byte after the bad one's.
-    Bad input never raises.
+    and counted; decoding resumes at the next start byte after the bad one's, so
+    frames that lay inside a bad frame's claimed span are still decoded. A length
+    field over `max_length` is rejected as soon as it is read, without waiting for
+    the bytes it claims: in mode 1 (where a 0x7E inside a frame is data and only the
+    checksum can expose a bogus start) a noise burst holds later frames back by at
+    most one `max_length` frame's worth of bytes. Bad input never raises.
     """
 
     def __init__(self, escaped: bool, *, max_length: int = MAX_FRAME_DATA) -> None:
@@ -121,11 +134,16 @@ class FrameDecoder:
                 return pos
             n = (buf[s + 1] << 8) | buf[s + 2]
             if n == 0 or n > max_length:
+                # No radio sends this: reject now instead of waiting for n bytes that
+                # would hold every frame behind them hostage (7E 03 F0 claims 1008).
                 self._bad(1)
                 pos = s + 1
                 continue
             stop = s + 3 + n
             if stop >= end:
+                # A plausible length: only the checksum can tell, so wait, at most
+                # max_length + 4 bytes from s. Later frames wait with it; they are
+                # decoded from the buffer once this one is judged.
                 self._min_len = n + 4
                 return pos
             data = bytes(buf[s + 3 : stop])
@@ -133,7 +151,8 @@ class FrameDecoder:
                 out.append(data)
                 pos = stop + 1
             else:
-                # The length may be the corrupt part: look for a start inside this frame.
+                # The length may be the corrupt part: resync at the first start after s,
+                # not after the claimed end, so frames inside the bogus span survive.
                 self._bad(1)
                 pos = s + 1
 
