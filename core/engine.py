@@ -63,6 +63,7 @@ from core.sensors import (
     SensorSpec,
     convert,
 )
+from core.safety import EstopLatch
 from core.store_queue import RunBlocking, StoreQueue
 from core.subscription import Subscription
 from core.trip import (
@@ -176,7 +177,7 @@ class Engine:
         self._pending_flag = asyncio.Event()
         self._wake_runner = asyncio.Event()
         self._stop_reason: TripStopped | None = None
-        self._estopped = False
+        self._latch = EstopLatch()
         self._robot_lock = asyncio.Lock()
         self._tasks: list[asyncio.Task[Any]] = []
         self._unknown_nodes: set[tuple[str, str]] = set()
@@ -377,7 +378,7 @@ class Engine:
         """Stop the robot now and refuse motion until `reset`."""
         # The flags first (no await in between, so the robot hears it no later), so the
         # trip cannot start another move while the e-stop is on its way; then the robot.
-        self._estopped = True
+        self._latch.press()
         self._stop_reason = TripStopped("aborted", "e-stop")
         try:
             await self._robot.estop()
@@ -403,8 +404,25 @@ class Engine:
         self._cancel_queued("aborted", reason)
         return running or queued
 
-    async def reset(self) -> None:
-        """Clear an e-stop or a robot fault (the robot must answer)."""
+    @property
+    def latch_generation(self) -> int:
+        """The e-stop latch's press count: pass it to `reset` as what the operator has seen."""
+        return self._latch.presses
+
+    @property
+    def _estopped(self) -> bool:
+        return self._latch.engaged
+
+    async def reset(self, seen: int | None = None) -> None:
+        """Clear an e-stop or a robot fault (the robot must answer).
+
+        `seen` is the latch generation when the reset was asked for (default: now); an e-stop
+        pressed after that is never cleared by this reset, even one that lands while it waits
+        for the robot.
+        """
+        seen = self._latch.presses if seen is None else seen
+        if self._latch.presses > seen:
+            raise InputError("an e-stop came after this reset: still e-stopped, reset again")
         if self._current is not None:
             # Clearing the stop while the trip is still winding down could let it drive on.
             raise InputError("a mission is still running or stopping: abort it, then reset")
@@ -418,10 +436,16 @@ class Engine:
             self._set_link("robot", "down")
             self._set_robot_state("fault")
             raise DeviceError("reset failed: the robot does not answer")
+        if not self._latch.release(seen):
+            # An e-stop landed while the robot was being reset: the driver's reset may have
+            # come after it and cleared it there, so latch the robot again.
+            await self.estop()
+            raise InputError("an e-stop came during this reset: still e-stopped, reset again")
         self._set_link("robot", "up")
-        self._estopped = False
         self._stop_reason = None
         await self._locate()
+        if self._estopped:  # pressed while the robot was being located
+            return
         self._set_robot_state("idle")
         self._wake_runner.set()
 
@@ -496,8 +520,13 @@ class Engine:
             m = await self._new_mission([], kind="dock")
         return m.id
 
-    async def handle(self, cmd: Any) -> Message:
-        """One protocol command -> its reply. Never raises."""
+    async def handle(self, cmd: Any, *, seen_latch: int | None = None) -> Message:
+        """One protocol command -> its reply. Never raises.
+
+        `seen_latch` is the e-stop latch's generation when the command arrived (default: now):
+        a `reset` clears only e-stops pressed before it, however long it waited in a queue.
+        """
+        seen = self._latch.presses if seen_latch is None else seen_latch
         cid = cmd.get("id") if isinstance(cmd, dict) else None
         if not isinstance(cid, (int, str, float)) or isinstance(cid, bool):
             cid = None
@@ -512,22 +541,24 @@ class Engine:
                 return _ok(cid)
             if not isinstance(name, str):
                 raise InputError('a command needs a "cmd" string')
-            return await self._handle(cid, name, cmd)
+            return await self._handle(cid, name, cmd, seen)
         except FieldwatchError as exc:
             return _err(cid, str(exc))
         except Exception as exc:  # a command must never take the engine down
             log.exception("command %r failed", cmd)
             return _err(cid, f"internal error: {type(exc).__name__}: {exc}")
 
-    async def handle_line(self, line: str | bytes) -> Message:
+    async def handle_line(self, line: str | bytes, *, seen_latch: int | None = None) -> Message:
         """A protocol command as one line of JSON -> its reply. Never raises."""
         try:
             cmd = json.loads(line)
         except (ValueError, UnicodeDecodeError) as exc:
             return _err(None, f"malformed command line: {exc}")
-        return await self.handle(cmd)
+        except RecursionError:
+            return _err(None, "malformed command line: nested too deeply")
+        return await self.handle(cmd, seen_latch=seen_latch)
 
-    async def _handle(self, cid: Any, name: str, cmd: dict[str, Any]) -> Message:
+    async def _handle(self, cid: Any, name: str, cmd: dict[str, Any], seen: int) -> Message:
         if name == "inspect":
             quick = cmd.get("quick")
             if quick is not None and not isinstance(quick, bool):
@@ -548,7 +579,7 @@ class Engine:
         if name == "abort":
             return _ok(cid, aborted=await self.abort())
         if name == "reset":
-            await self.reset()
+            await self.reset(seen)
             return _ok(cid)
         if name == "auto_dispatch":
             on = cmd.get("on")

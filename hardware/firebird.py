@@ -1,8 +1,10 @@
 """The Firebird V driver: acknowledged, deadline-bounded moves over the keypad or position protocol.
 
-Wire formats are specified in docs/robot.md. `FirebirdDriver` is synchronous and
-thread-safe: one move at a time, while `stop`/`estop` write straight to the wire
-from any thread. `AsyncFirebird` wraps it as a `core.devices.RobotLink`.
+Wire formats are specified in docs/robot.md (hardware/firebird_wire.py builds them).
+`FirebirdDriver` is synchronous and thread-safe: one move at a time, while `stop`/`estop`
+go to the wire at once from any thread, on the stop's own path (hardware/firebird_stop.py),
+repeated until the robot acknowledges them. `AsyncFirebird` wraps it as a
+`core.devices.RobotLink`. docs/safety.md lists the invariants and the tests that hold them.
 """
 
 from __future__ import annotations
@@ -22,82 +24,54 @@ from core.errors import DeviceError, InputError
 from core.grid import Pose
 from core.motion import Command, Forward, Rotate, apply
 from core.robot import RobotSpec
-from hardware.serialport import LinkDown, SerialLink
+from hardware.firebird_stop import StopSender
+from hardware.firebird_wire import (
+    KEY_BUZZ_OFF,
+    KEY_BUZZ_ON,
+    KEY_STOP,
+    MOVE_KEYS,
+    DoneReport,
+    format_position,
+    key_for,
+    parse_done,
+    stop_frame,
+)
+from hardware.serialport import LinkDown, SerialLink, WriteRefused
 
-KEY_FORWARD, KEY_BACK, KEY_LEFT, KEY_RIGHT, KEY_STOP = b"8", b"2", b"4", b"6", b"5"
-KEY_BUZZ_ON, KEY_BUZZ_OFF = b"7", b"9"
+__all__ = ["AsyncFirebird", "DoneReport", "FirebirdDriver", "LinkFault", "parse_done"]
 
-MAX_MM = 10_000.0
-MAX_DEG = 3_600.0
-"""The largest single amounts the position protocol accepts."""
+_STOP_KEY = KEY_STOP.decode()
 
 
 class LinkFault(DeviceError):
-    """The robot did not acknowledge a command after one retry; a stop was sent."""
+    """The robot did not acknowledge a command after one retry, or its link went down mid-move.
+
+    A stop was sent, and is repeated until the robot acknowledges it.
+    """
 
 
 @dataclass(frozen=True)
 class _Item:
-    """Something from the reader thread (or an abort from another thread)."""
+    """Something from the reader thread, or a wake-up from stop()/estop()."""
 
-    kind: str  # "byte", "line", "abort"
+    kind: str  # "byte", "line", "halt", "down"
     value: str
     at: float  # driver clock time of arrival
-
-
-@dataclass(frozen=True)
-class DoneReport:
-    """A parsed `DONE <op> <amount> [reason]` line."""
-
-    op: str
-    amount: float
-    reason: str | None = None
-
-
-def parse_done(line: str) -> DoneReport | None:
-    """`DONE F 250.9` -> DoneReport('F', 250.9); None for anything else."""
-    parts = line.split()
-    if len(parts) not in (3, 4) or parts[0] != "DONE" or parts[1] not in ("F", "B", "L", "R"):
-        return None
-    try:
-        amount = float(parts[2])
-    except ValueError:
-        return None
-    if not math.isfinite(amount) or amount < 0:
-        return None
-    return DoneReport(parts[1], amount, parts[3].lower() if len(parts) == 4 else None)
-
-
-def _signed(op: str, amount: float) -> float:
-    return -amount if op in ("B", "R") else amount
-
-
-def _command_for(op: str, signed: float) -> Command:
-    return Forward(signed) if op in ("F", "B") else Rotate(signed)
-
-
-def format_position(cmd: Command) -> str:
-    """The position-protocol line for a command, without the newline: `F 250`, `R 90.5`."""
-    if isinstance(cmd, Forward):
-        op, amount = ("F" if cmd.mm >= 0 else "B"), abs(cmd.mm)
-        limit = MAX_MM
-    else:
-        op, amount = ("L" if cmd.deg >= 0 else "R"), abs(cmd.deg)
-        limit = MAX_DEG
-    if not math.isfinite(amount) or amount > limit:
-        raise InputError(f"move of {amount:g} is out of range (at most {limit:g} per command)")
-    text = f"{amount:.1f}".rstrip("0").rstrip(".")
-    return f"{op} {text}"
 
 
 class FirebirdDriver:
     """A Firebird V over a `SerialLink`, with safety rules on every move.
 
     - Every move waits for its acknowledgement (keypad: the echo; position: `OK`) within
-      `spec.ack_timeout_s`; none: stop, one retry, then `LinkFault` (after a stop).
+      `spec.ack_timeout_s`; none: stop, one retry, then `LinkFault`. A lost acknowledgement
+      leaves the pose flagged uncertain unless a `DONE` accounted for the move.
     - Every move has a deadline: expected duration x `deadline_margin` + `ack_timeout_s`.
-    - `estop()` writes stop at once from any thread, ends a running move with
-      reason `estop`, and makes further moves return reason `estopped` until `reset()`.
+    - `stop()` and `estop()` write the stop at once from any thread (never behind a move, a
+      lock another writer holds, or a thread pool) and repeat it until the robot answers.
+      `estop()` latches: no move line goes on the wire until `reset()`, retries included,
+      since every move line is written through a gate that reads the latch under the lock
+      the stop is written under.
+    - The robot link going down mid-move ends the move at once with `LinkFault`.
     - `pose` is dead-reckoned from what was executed: keypad from the measured time
       between the start and stop echoes, position from the amounts in `DONE` lines.
 
@@ -119,6 +93,7 @@ class FirebirdDriver:
             raise InputError(f"unknown robot protocol {spec.protocol!r}: keypad or position")
         self.link = link
         self.spec = spec
+        self._keypad = spec.protocol == "keypad"
         self._clock = clock
         self._scale = float(time_scale)
         self._on_link = on_link
@@ -127,12 +102,22 @@ class FirebirdDriver:
         self._move_lock = threading.Lock()
         self._rx: queue.Queue[_Item] = queue.Queue()
         self._estopped = False
+        self._halts = 0  # stop()/estop() calls: a move started under another count is cut short
+        self._awaiting_ok = False  # position: a move line's OK has not come yet
         self._pose_uncertain = False
         self._moving = False
         self._responsive = True
+        self._down_seen = False
         self._last_rx = clock()
         self._closed = threading.Event()
         self._linebuf = bytearray()
+        self.stopper = StopSender(
+            link,
+            stop_frame(spec.protocol),
+            period_s=spec.ack_timeout_s / self._scale,
+            on_down=lambda: self._set_responsive(False),
+        )
+        """The stop's own path; `stopper.writes` counts the stop frames written."""
         self._reader = threading.Thread(target=self._read_loop, name="firebird-rx", daemon=True)
         self._reader.start()
         self._heart: threading.Thread | None = None
@@ -152,7 +137,7 @@ class FirebirdDriver:
 
     @property
     def pose_uncertain(self) -> bool:
-        """True after a link fault during a move: the robot may have moved unseen.
+        """True when the robot may have moved unseen: a link fault or a lost acknowledgement.
 
         Cleared by `set_pose` once the robot has been located again.
         """
@@ -172,18 +157,25 @@ class FirebirdDriver:
         return "up" if self.link.is_up and self._responsive else "down"
 
     # -- time --------------------------------------------------------------------------
+    def _real(self, seconds: float) -> float:
+        return seconds / self._scale
+
     def _get(self, until: float) -> _Item | None:
         """The next item, or None once the clock passes `until`."""
         left = until - self._clock()
-        if left <= 0:
-            try:
-                return self._rx.get_nowait()
-            except queue.Empty:
-                return None
         try:
-            return self._rx.get(timeout=left / self._scale)
+            if left <= 0:
+                return self._rx.get_nowait()
+            return self._rx.get(timeout=self._real(left))
         except queue.Empty:
             return None
+
+    def _next(self, until: float) -> _Item | None:
+        """`_get`, but the link going down ends the wait with `LinkFault` (after a stop)."""
+        item = self._get(until)
+        if item is not None and item.kind == "down":
+            raise LinkFault("robot link down; stop sent (repeated until the robot answers)")
+        return item
 
     def _drain(self) -> None:
         """Drop stale input before a new exchange; a late DONE still counts in the pose."""
@@ -194,24 +186,25 @@ class FirebirdDriver:
                 return
             report = parse_done(item.value) if item.kind == "line" else None
             if report is not None:
-                self._account_report(report)
+                self._account(report.command())
 
     # -- reader ------------------------------------------------------------------------
     def _read_loop(self) -> None:
-        keypad = self.spec.protocol == "keypad"
         while not self._closed.is_set():
             try:
                 data = self.link.read_available()
             except LinkDown:
                 return
             if not data:
+                self._check_down()
                 continue
             at = self._clock()
             self._last_rx = at
+            self._down_seen = False
             self._set_responsive(True)
-            if keypad:
+            if self._keypad:
                 for b in data:
-                    self._rx.put(_Item("byte", chr(b), at))
+                    self._on_byte(chr(b), at)
                 continue
             self._linebuf.extend(data)
             while b"\n" in self._linebuf:
@@ -219,9 +212,30 @@ class FirebirdDriver:
                 self._linebuf = bytearray(rest)
                 text = raw.decode("ascii", errors="replace").strip()
                 if text and not text.startswith("#"):
-                    self._rx.put(_Item("line", text, at))
+                    self._on_line(text, at)
             if len(self._linebuf) > 256:
                 self._linebuf.clear()  # noise without newlines: never grow unbounded
+
+    def _check_down(self) -> None:
+        if not self.link.is_up and not self._down_seen and not self._closed.is_set():
+            self._down_seen = True
+            self._rx.put(_Item("down", "down", self._clock()))
+
+    def _on_byte(self, key: str, at: float) -> None:
+        if key == _STOP_KEY and self.stopper.pending:
+            self.stopper.acknowledged(at)
+        self._rx.put(_Item("byte", key, at))
+
+    def _on_line(self, text: str, at: float) -> None:
+        if text == "OK" or text.startswith("ERR"):
+            if self._awaiting_ok:
+                # In order: the first answer after a move line is the move's, not the stop's.
+                self._awaiting_ok = False
+            elif text == "OK" and self.stopper.pending:
+                self.stopper.acknowledged(at)
+        elif self.stopper.pending and text.startswith("DONE") and text.endswith("STOPPED"):
+            self.stopper.acknowledged(at)
+        self._rx.put(_Item("line", text, at))
 
     def _set_responsive(self, value: bool) -> None:
         if value == self._responsive:
@@ -238,181 +252,176 @@ class FirebirdDriver:
         except LinkDown as exc:
             raise LinkFault(f"robot link down: {exc}") from exc
 
-    def _stop_bytes(self) -> bytes:
-        return KEY_STOP if self.spec.protocol == "keypad" else b"S\n"
+    def _halted(self, halts: int) -> str | None:
+        """Why the move started under `halts` must end now: `estop`, `abort`, or None."""
+        if self._estopped:
+            return "estop"
+        return "abort" if self._halts != halts else None
 
-    def _send_stop_quietly(self) -> None:
-        with contextlib.suppress(DeviceError):
-            self._write(self._stop_bytes())
+    def _write_move(self, data: bytes, halts: int) -> bool:
+        """Write a move line or key unless a stop came first; False when it was refused."""
+        try:
+            self.link.write(data, allowed=lambda: self._halted(halts) is None)
+        except WriteRefused:
+            return False
+        except LinkDown as exc:
+            raise LinkFault(f"robot link down: {exc}") from exc
+        return True
+
+    def _stop_and_wait(self, send: bool = True) -> float | None:
+        """Stop (unless sent already) and wait for the robot's answer; its time, or None."""
+        if send or not self.stopper.pending:
+            self.stopper.send()
+        if self.stopper.wait(self._real(2 * self.spec.ack_timeout_s)):
+            return self.stopper.acked_at
+        return None
 
     # -- stop / estop ------------------------------------------------------------------
     def stop(self) -> None:
-        """Stop now; a running move returns with completed=False, reason `abort`."""
-        # The abort is queued before the stop is written, so the running move sees it
-        # ahead of the stop's echo or DONE, whatever the reader thread's timing.
-        if self._moving:
-            self._rx.put(_Item("abort", "abort", self._clock()))
-        self._write(self._stop_bytes())
+        """Stop now; a running move returns with completed=False, reason `abort`.
+
+        Raises `DeviceError` when the first write failed; the stop is repeated anyway.
+        """
+        self._halts += 1
+        self._rx.put(_Item("halt", "abort", self._clock()))
+        if not self.stopper.send():
+            raise DeviceError(f"stop not written: {self.stopper.last_error}; repeating")
 
     def estop(self) -> None:
-        """Stop at once, ahead of anything queued, and refuse moves until `reset()`.
+        """Latch, then stop at once, ahead of anything queued; moves are refused until `reset()`.
 
-        The stop goes straight to the wire under the link's write lock, never behind a
-        move. Raises `DeviceError` if it could not be written (the flag is set anyway).
+        The latch is set before the stop is written, and never waits for anything. Raises
+        `DeviceError` if the first write failed (latched anyway, and repeated).
         """
         self._estopped = True
-        if self._moving:
-            self._rx.put(_Item("abort", "estop", self._clock()))
-        self._write(self._stop_bytes())
+        self._halts += 1
+        self._rx.put(_Item("halt", "estop", self._clock()))
+        if not self.stopper.send():
+            raise DeviceError(f"e-stop not written: {self.stopper.last_error}; repeating")
 
     def reset(self) -> None:
-        """Clear an e-stop."""
+        """Clear an e-stop (and stop repeating the stop)."""
         self._estopped = False
+        self.stopper.cancel()
 
     # -- moves -------------------------------------------------------------------------
     def move(self, cmd: Command) -> MoveOutcome:
         """Execute one command; returns when it completed, was stopped, or ran out of time.
 
         Raises `LinkFault` (a `DeviceError`) when the robot does not acknowledge after one
-        retry, having sent a stop; `InputError` for an amount out of range.
+        retry or the link goes down mid-move, having sent a stop; `InputError` for an
+        amount out of range.
         """
         amount = cmd.mm if isinstance(cmd, Forward) else cmd.deg
         if not math.isfinite(amount):
             raise InputError(f"move amount {amount} is not a number")
-        if self.spec.protocol == "position":
+        if not self._keypad:
             format_position(cmd)  # validates the range before touching the wire
+        halts = self._halts
         with self._move_lock:
-            # `moving` is set before `estopped` is read and estop() does the reverse, so
-            # an e-stop racing with the start of a move is never missed.
             self._moving = True
             try:
+                reason = self._halted(halts)
                 if self._estopped:
                     return MoveOutcome(cmd, 0.0, False, "estopped")
+                if reason is not None:
+                    return MoveOutcome(cmd, 0.0, False, reason)
                 if abs(amount) < 1e-9:
                     return MoveOutcome(cmd, 0.0, True)
-                if self.spec.protocol == "keypad":
-                    outcome = self._move_keypad(cmd, amount)
-                else:
-                    outcome = self._move_position(cmd)
+                self._unanswered_stop()
+                if self._keypad:
+                    return self._move_keypad(cmd, amount, halts)
+                return self._move_position(cmd, halts)
             except LinkFault:
+                # Stop first: whatever went wrong, the stop is repeated until answered.
                 self._pose_uncertain = True
+                if not self.stopper.pending:
+                    self.stopper.send()
                 raise
             finally:
                 self._moving = False
-            return outcome
+                self._awaiting_ok = False
 
-    def _account(self, cmd: Command, done: float) -> None:
+    def _unanswered_stop(self) -> None:
+        """A stop still unanswered from before: no new move until the robot answers it."""
+        if self.stopper.pending and self._stop_and_wait(send=False) is None:
+            raise LinkFault("the robot has not answered the last stop; not starting a move")
+
+    def _account(self, executed: Command) -> None:
         """Add what was executed to the dead-reckoned pose."""
-        executed = Forward(done) if isinstance(cmd, Forward) else Rotate(done)
         with self._pose_lock:
             self._pose = apply(self._pose, executed)
 
     # keypad ---------------------------------------------------------------------------
-    def _key_for(self, cmd: Command, amount: float) -> bytes:
-        if isinstance(cmd, Forward):
-            return KEY_FORWARD if amount > 0 else KEY_BACK
-        return KEY_LEFT if amount > 0 else KEY_RIGHT
-
     def _rate(self, cmd: Command) -> float:
         return self.spec.speed_mm_s if isinstance(cmd, Forward) else self.spec.spin_deg_s
 
-    def _await_byte(self, want: str, until: float) -> tuple[float | None, str | None]:
-        """Wait for the echo of `want`; returns (arrival time or None, abort reason or None)."""
-        abort = None
-        while True:
-            item = self._get(until)
+    def _await_echo(self, want: str, until: float, halts: int | None = None) -> float | None:
+        """The arrival time of the echo of `want`; None at `until` (or once halted)."""
+        while halts is None or self._halted(halts) is None:
+            item = self._next(until)
             if item is None:
-                return None, abort
-            if item.kind == "abort":
-                abort = abort or item.value
-                # A stop was written by stop()/estop(); its echo ends the wait as well.
-                if want != KEY_STOP.decode():
-                    return None, abort
-            elif item.kind == "byte" and item.value == want:
-                return item.at, abort
-
-    def _keypad_stop(self) -> float | None:
-        """Send stop until echoed (one retry); the echo's arrival time, or None."""
-        for _attempt in range(2):
-            try:
-                self._write(KEY_STOP)
-            except LinkFault:
-                return None  # the caller accounts the time driven and reports the fault
-            at = self._await_stop_echo(self._clock() + self.spec.ack_timeout_s)
-            if at is not None:
-                return at
+                return None
+            if item.kind == "byte" and item.value == want:
+                return item.at
         return None
 
-    def _await_stop_echo(self, until: float) -> float | None:
-        while True:
-            item = self._get(until)
-            if item is None:
-                return None
-            if item.kind == "byte" and item.value == KEY_STOP.decode():
-                return item.at
-
-    def _move_keypad(self, cmd: Command, amount: float) -> MoveOutcome:
-        key = self._key_for(cmd, amount)
+    def _move_keypad(self, cmd: Command, amount: float, halts: int) -> MoveOutcome:
+        key = key_for(cmd)
         sign = 1.0 if amount > 0 else -1.0
         rate = self._rate(cmd)
-        duration = abs(amount) / rate
         self._drain()
         started: float | None = None
-        abort: str | None = None
-        for attempt in range(2):
-            self._write(key)
-            started, abort = self._await_byte(key.decode(), self._clock() + self.spec.ack_timeout_s)
-            if started is not None or abort is not None:
+        for _attempt in range(2):
+            if not self._write_move(key, halts):
+                return MoveOutcome(cmd, 0.0, False, self._halted(halts))
+            started = self._await_echo(key.decode(), self._clock() + self.spec.ack_timeout_s, halts)
+            if started is not None or self._halted(halts) is not None:
                 break
-            # No echo: the robot may be moving deaf or not at all. Stop it, then retry once.
-            self._send_stop_quietly()
-            if attempt == 0:
-                self._await_stop_echo(self._clock() + self.spec.ack_timeout_s)
-                self._drain()
-        if started is None and abort is None:
-            raise LinkFault(
-                f"robot did not echo {key.decode()!r} after a retry; stop sent (link fault)"
-            )
+            # No echo: the robot may be driving deaf. Stop it (answered), then retry once.
+            self._pose_uncertain = True
+            if self._stop_and_wait() is None:
+                raise LinkFault(
+                    f"robot did not echo {key.decode()!r} nor the stop; stop sent, it may be moving"
+                )
+            self._drain()
+        reason = self._halted(halts)
+        if started is None and reason is None:
+            raise LinkFault(f"robot did not echo {key.decode()!r} after a retry; stop sent")
         if started is None:
-            # Aborted before it was seen to start: it may still have started; the stop
-            # written by stop()/estop() is echoed after the key's echo if it did.
+            # Halted before the echo: if it started, the key's echo comes before the stop's.
             started = self._started_before_stop()
             if started is None:
-                return MoveOutcome(cmd, 0.0, False, abort)
-            stopped = self._await_stop_echo(self._clock() + self.spec.ack_timeout_s)
-            return self._keypad_outcome(cmd, sign, rate, started, stopped, abort)
-        # Moving: wait out the timed duration unless aborted.
-        end = started + duration
-        reason = abort
-        stopped: float | None = None
-        while reason is None:
-            item = self._get(end)
-            if item is None:
-                break
-            if item.kind == "abort":
-                reason = item.value
-            elif item.kind == "byte" and item.value == KEY_STOP.decode():
-                # Somebody else stopped it (another program on the port, a human).
-                stopped, reason = item.at, "abort"
-        if stopped is not None:
-            pass
-        elif reason is None:
-            stopped = self._keypad_stop()
+                return MoveOutcome(cmd, 0.0, False, reason)
         else:
-            # stop()/estop() already wrote the stop; wait for its echo, retry once.
-            stopped = self._await_stop_echo(self._clock() + self.spec.ack_timeout_s)
-            if stopped is None:
-                stopped = self._keypad_stop()
+            try:
+                reason = self._drive_keypad(started + abs(amount) / rate, halts)
+            except LinkFault:
+                self._account(_like(cmd, (self._clock() - started) * rate * sign))
+                raise
+        stopped = self._stop_and_wait(send=reason is None)
         return self._keypad_outcome(cmd, sign, rate, started, stopped, reason)
 
+    def _drive_keypad(self, end: float, halts: int) -> str | None:
+        """Wait out the timed run; the reason it ended early, or None."""
+        while (reason := self._halted(halts)) is None:
+            item = self._next(end)
+            if item is None:
+                return None
+            if item.kind == "byte" and item.value == _STOP_KEY:
+                # Somebody else stopped it (another program on the port, a human).
+                self.stopper.acknowledged(item.at)
+                return "abort"
+        return reason
+
     def _started_before_stop(self) -> float | None:
-        """After an early abort: the key's echo time if it arrives before the stop's echo."""
+        """After an early halt: the key's echo time if it arrives before the stop's echo."""
         until = self._clock() + self.spec.ack_timeout_s
         while True:
-            item = self._get(until)
-            if item is None or (item.kind == "byte" and item.value == KEY_STOP.decode()):
+            item = self._next(until)
+            if item is None or (item.kind == "byte" and item.value == _STOP_KEY):
                 return None
-            if item.kind == "byte" and item.value in "8246":
+            if item.kind == "byte" and item.value in MOVE_KEYS:
                 return item.at
 
     def _keypad_outcome(
@@ -425,125 +434,122 @@ class FirebirdDriver:
         reason: str | None,
     ) -> MoveOutcome:
         if stopped is None:
-            # The robot may still be moving and nothing we send gets through.
-            moved = (self._clock() - started) * rate * sign
-            self._account(cmd, moved)
-            raise LinkFault("robot did not echo stop after a retry (link fault); it may be moving")
-        done = (stopped - started) * rate * sign
-        self._account(cmd, done)
+            # The robot may still be moving; the stop is repeated until it answers.
+            self._account(_like(cmd, (self._clock() - started) * rate * sign))
+            raise LinkFault("robot did not echo stop (link fault); it may be moving")
+        done = max(0.0, stopped - started) * rate * sign
+        self._account(_like(cmd, done))
         return MoveOutcome(cmd, done, reason is None, reason)
 
     # position -------------------------------------------------------------------------
     def _await_line(
-        self, accept: Callable[[str], bool], until: float
-    ) -> tuple[str | None, str | None]:
-        """The first line `accept`s, or None at `until`; also any abort seen meanwhile.
+        self, accept: Callable[[str], bool], until: float, halts: int | None = None
+    ) -> str | None:
+        """The first line `accept`s, or None at `until` (or once halted, given `halts`).
 
         DONE lines seen while waiting for something else are still accounted in the pose.
         """
-        abort = None
-        while True:
-            item = self._get(until)
+        while halts is None or self._halted(halts) is None:
+            item = self._next(until)
             if item is None:
-                return None, abort
-            if item.kind == "abort":
-                abort = abort or item.value
+                return None
+            if item.kind != "line":
                 continue
-            if item.kind == "line" and accept(item.value):
-                return item.value, abort
-            report = parse_done(item.value) if item.kind == "line" else None
+            if accept(item.value):
+                return item.value
+            report = parse_done(item.value)
             if report is not None:
-                self._account_report(report)
-
-    def _account_report(self, report: DoneReport) -> None:
-        signed = _signed(report.op, report.amount)
-        self._account(_command_for(report.op, signed), signed)
-
-    def _position_stop(self) -> DoneReport | None:
-        """Send S until a DONE comes back (one retry); the DONE, or None."""
-        for _attempt in range(2):
-            self._write(b"S\n")
-            line, _ = self._await_line(
-                lambda s: s.startswith("DONE"), self._clock() + self.spec.ack_timeout_s
-            )
-            if line is not None:
-                return parse_done(line)
+                self._account(report.command())
         return None
 
-    def _move_position(self, cmd: Command) -> MoveOutcome:
+    def _await_done(self, op: str, until: float) -> DoneReport | None:
+        """The DONE of `op` (accounted in the pose), or None at `until`."""
+        while True:
+            line = self._await_line(lambda s: s.startswith("DONE"), until)
+            if line is None:
+                return None
+            report = parse_done(line)
+            if report is None:
+                continue
+            self._account(report.command())
+            if report.op == op:
+                return report
+            raise DeviceError(f"robot reported DONE {report.op} during a move {op}")
+
+    def _send_line(self, text: str, halts: int) -> bool:
+        self._awaiting_ok = True
+        if self._write_move(text.encode("ascii") + b"\n", halts):
+            return True
+        self._awaiting_ok = False
+        return False
+
+    def _move_position(self, cmd: Command, halts: int) -> MoveOutcome:
         text = format_position(cmd)
         op = text.split()[0]
         amount = abs(cmd.mm if isinstance(cmd, Forward) else cmd.deg)
-        duration = amount / self._rate(cmd)
-        deadline_span = duration * self.spec.deadline_margin + self.spec.ack_timeout_s
+        ack = self.spec.ack_timeout_s
+        deadline_span = amount / self._rate(cmd) * self.spec.deadline_margin + ack
         self._drain()
         reply: str | None = None
-        abort: str | None = None
-        for attempt in range(2):
-            self._write(text.encode("ascii") + b"\n")
-            reply, abort = self._await_line(
-                lambda s: s == "OK" or s.startswith("ERR"),
-                self._clock() + self.spec.ack_timeout_s,
+        for _attempt in range(2):
+            if not self._send_line(text, halts):
+                return MoveOutcome(cmd, 0.0, False, self._halted(halts))
+            reply = self._await_line(
+                lambda s: s == "OK" or s.startswith("ERR") or _done_of(s, op),
+                self._clock() + ack,
+                halts,
             )
-            if reply is not None or abort is not None:
+            if reply is not None and reply.startswith("DONE"):
+                # Its OK was lost but it ran (a short move can end before the OK's timeout).
+                return self._position_outcome(cmd, op, amount, parse_done(reply), None)
+            if reply is not None or self._halted(halts) is not None:
                 break
-            # No OK: stop whatever it may be doing; a DONE of a deaf start is accounted.
-            self._send_stop_quietly()
-            if attempt == 0:
-                self._await_line(
-                    lambda s: s.startswith("DONE"), self._clock() + self.spec.ack_timeout_s
+            # No OK: stop whatever it may be doing; a DONE says it heard the move after all.
+            if self._stop_and_wait() is None:
+                raise LinkFault(
+                    f"robot did not acknowledge {text!r} nor the stop; stop sent, it may be moving"
                 )
-        if reply is None and abort is None:
+            report = self._await_done(op, self._clock() + ack)
+            if report is not None:
+                return MoveOutcome(cmd, report.signed, False, "unacknowledged")
+            # The move and its DONE may both have been lost: where it is, is a guess now.
+            self._pose_uncertain = True
+        reason = self._halted(halts)
+        if reply is None and reason is None:
             raise LinkFault(f"robot did not acknowledge {text!r} after a retry; stop sent")
-        if reply is None:
-            return self._aborted_before_ack(cmd, op, abort or "abort")
-        if reply.startswith("ERR"):
+        if reply is not None and reply.startswith("ERR"):
             raise DeviceError(f"robot refused {text!r}: {reply[3:].strip() or 'error'}")
-        deadline = self._clock() + deadline_span
-        reason = abort
-        done_line: str | None = None
-        while reason is None:
-            done_line, reason = self._await_line(lambda s: s.startswith("DONE"), deadline)
-            if done_line is not None or reason is not None:
-                break
-            reason = "timeout"
-        report = parse_done(done_line) if done_line else None
+        if reason is None:
+            done = self._await_line(
+                lambda s: s.startswith("DONE"), self._clock() + deadline_span, halts
+            )
+            if done is not None:
+                return self._position_outcome(cmd, op, amount, parse_done(done), None)
+            reason = self._halted(halts) or "timeout"
+        # Halted (the stop is on its way) or past the deadline (send it now).
+        self._stop_and_wait(send=reason == "timeout")
+        report = self._await_done(op, self._clock() + ack)
         if report is None:
-            # Aborted (a stop is on the wire already) or past the deadline (send it now).
-            if reason == "timeout":
-                report = self._position_stop()
-            else:
-                line, _ = self._await_line(
-                    lambda s: s.startswith("DONE"), self._clock() + self.spec.ack_timeout_s
-                )
-                report = parse_done(line) if line else self._position_stop()
-            if report is None:
-                raise LinkFault(f"robot did not report after stop during {text!r} (link fault)")
-        if report.op != op:
-            self._account_report(report)
-            raise DeviceError(f"robot reported DONE {report.op} during {text!r}")
-        self._account_report(report)
-        signed = _signed(report.op, report.amount)
-        if reason is None and report.reason is not None:
+            if reply is None:
+                # Halted before the OK: it never started, or its DONE was lost.
+                self._pose_uncertain = True
+                return MoveOutcome(cmd, 0.0, False, reason)
+            raise LinkFault(f"robot did not report after stop during {text!r} (link fault)")
+        return MoveOutcome(cmd, report.signed, False, reason)
+
+    def _position_outcome(
+        self, cmd: Command, op: str, amount: float, report: DoneReport | None, reason: str | None
+    ) -> MoveOutcome:
+        if report is None or report.op != op:
+            raise DeviceError(f"robot reported an unexpected DONE during a move {op}")
+        self._account(report.command())
+        if report.reason is not None:
             reason = "abort" if report.reason == "stopped" else report.reason
         resolution = self.spec.mm_per_pulse if op in ("F", "B") else self.spec.deg_per_pulse
         if reason is None and report.amount < amount - max(2 * resolution, 0.02 * amount):
             # Finished on its own but short: it heard a garbled amount, or gave up.
             reason = "short"
-        return MoveOutcome(cmd, signed, reason is None, reason)
-
-    def _aborted_before_ack(self, cmd: Command, op: str, reason: str) -> MoveOutcome:
-        """Stopped before the OK came: the robot reports a DONE only if it had started."""
-        until = self._clock() + self.spec.ack_timeout_s
-        while True:
-            line, _ = self._await_line(lambda s: s.startswith("DONE"), until)
-            report = parse_done(line) if line else None
-            if line is None:
-                return MoveOutcome(cmd, 0.0, False, reason)
-            if report is not None:
-                self._account_report(report)
-                if report.op == op:
-                    return MoveOutcome(cmd, _signed(report.op, report.amount), False, reason)
+        return MoveOutcome(cmd, report.signed, reason is None, reason)
 
     # -- ping, battery, buzzer, heartbeat -----------------------------------------------
     def ping(self) -> bool:
@@ -554,13 +560,15 @@ class FirebirdDriver:
     def _ping_locked(self) -> bool:
         self._drain()
         try:
-            if self.spec.protocol == "keypad":
+            if self._keypad:
                 # Stop is the one byte that is harmless in every keypad firmware variant.
                 self._write(KEY_STOP)
-                ok = self._await_stop_echo(self._clock() + self.spec.ack_timeout_s) is not None
+                ok = (
+                    self._await_echo(_STOP_KEY, self._clock() + self.spec.ack_timeout_s) is not None
+                )
             else:
                 self._write(b"PING\n")
-                line, _ = self._await_line(
+                line = self._await_line(
                     lambda s: s == "PONG", self._clock() + self.spec.ack_timeout_s
                 )
                 ok = line is not None
@@ -571,17 +579,17 @@ class FirebirdDriver:
 
     def battery_v(self) -> float | None:
         """Battery volts (position protocol `BATT?`), None when the robot cannot tell."""
-        if self.spec.protocol != "position":
+        if self._keypad:
             return None
         with self._move_lock:
             self._drain()
             try:
                 self._write(b"BATT?\n")
+                line = self._await_line(
+                    lambda s: s.startswith("BATT "), self._clock() + self.spec.ack_timeout_s
+                )
             except LinkFault:
                 return None
-            line, _ = self._await_line(
-                lambda s: s.startswith("BATT "), self._clock() + self.spec.ack_timeout_s
-            )
         if line is None:
             return None
         try:
@@ -591,22 +599,24 @@ class FirebirdDriver:
 
     def buzz(self, seconds: float = 0.3) -> bool:
         """Sound the buzzer briefly; True when the robot acknowledged."""
+        ack = self.spec.ack_timeout_s
         with self._move_lock:
             self._drain()
-            if self.spec.protocol == "keypad":
+            if self._keypad:
                 self._write(KEY_BUZZ_ON)
-                on = self._await_byte(KEY_BUZZ_ON.decode(), self._clock() + self.spec.ack_timeout_s)
-                self._closed.wait(seconds / self._scale)  # let it sound
+                on = self._await_echo(KEY_BUZZ_ON.decode(), self._clock() + ack)
+                self._closed.wait(self._real(seconds))  # let it sound
                 self._write(KEY_BUZZ_OFF)
-                off = self._await_byte(
-                    KEY_BUZZ_OFF.decode(), self._clock() + self.spec.ack_timeout_s
+                off = self._await_echo(KEY_BUZZ_OFF.decode(), self._clock() + ack)
+                return on is not None and off is not None
+            self._awaiting_ok = True
+            try:
+                self._write(f"BUZZ {round(seconds * 1000)}\n".encode("ascii"))
+                line = self._await_line(
+                    lambda s: s == "OK" or s.startswith("ERR"), self._clock() + ack
                 )
-                return on[0] is not None and off[0] is not None
-            self._write(f"BUZZ {round(seconds * 1000)}\n".encode("ascii"))
-            line, _ = self._await_line(
-                lambda s: s == "OK" or s.startswith("ERR"),
-                self._clock() + self.spec.ack_timeout_s,
-            )
+            finally:
+                self._awaiting_ok = False
             return line == "OK"
 
     def heartbeat(self) -> bool:
@@ -642,8 +652,9 @@ class FirebirdDriver:
         self._heart.start()
 
     def close(self) -> None:
-        """Stop the reader and heartbeat threads and close the link (the robot is not stopped)."""
+        """Stop the reader, heartbeat and stop threads and close the link (no stop is sent)."""
         self._closed.set()
+        self.stopper.close()
         self.link.close()
         self._reader.join(timeout=2.0)
         if self._heart is not None:
@@ -659,8 +670,8 @@ class FirebirdDriver:
 class AsyncFirebird:
     """`core.devices.RobotLink` over a `FirebirdDriver`.
 
-    Moves run one at a time in a dedicated worker thread; stop and e-stop run in other
-    threads at once and never wait for the running move.
+    Moves run one at a time in a dedicated worker thread; stop and e-stop are written on
+    the caller's thread at once (they never block) and never wait for the running move.
     """
 
     def __init__(self, driver: FirebirdDriver) -> None:
@@ -678,18 +689,17 @@ class AsyncFirebird:
         try:
             return await asyncio.shield(future)
         except asyncio.CancelledError:
-            loop.run_in_executor(None, self._stop_quietly)
+            with contextlib.suppress(DeviceError):
+                self.driver.stop()
             raise
 
-    def _stop_quietly(self) -> None:
-        with contextlib.suppress(DeviceError):
-            self.driver.stop()
-
     async def stop(self) -> None:
-        await asyncio.to_thread(self.driver.stop)
+        # Called on the loop itself: the stop's write never blocks, and a thread pool busy
+        # with other work (map rebuilds, the store) must not hold it up.
+        self.driver.stop()
 
     async def estop(self) -> None:
-        await asyncio.to_thread(self.driver.estop)
+        self.driver.estop()
 
     async def reset(self) -> None:
         self.driver.reset()
@@ -714,3 +724,13 @@ class AsyncFirebird:
     async def close(self) -> None:
         await asyncio.to_thread(self.driver.close)
         self._mover.shutdown(wait=False, cancel_futures=True)
+
+
+def _done_of(line: str, op: str) -> bool:
+    report = parse_done(line)
+    return report is not None and report.op == op
+
+
+def _like(cmd: Command, amount: float) -> Command:
+    """A command of the same kind as `cmd` for `amount` (mm or degrees, signed)."""
+    return Forward(amount) if isinstance(cmd, Forward) else Rotate(amount)

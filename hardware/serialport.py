@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -28,8 +29,9 @@ _IO_ERRORS = (serial.SerialException, OSError, _TermiosError, TypeError, Attribu
 _XBEE_BRIDGE_VIDS = frozenset({0x0403, 0x10C4})
 _XBEE_WORDS = ("xbee", "digi", "ftdi", "ft231", "ft232", "cp210")
 
-# Errno values a pty or a USB adapter gives when the device went away under us.
-_GONE_ERRNOS = frozenset({errno.EIO, errno.ENXIO, errno.ENODEV, errno.EBADF, errno.EPIPE})
+# How long a writer waiting for room in the output buffer sleeps between tries; the wire
+# lock is never held while it waits.
+_WRITE_POLL_S = 0.02
 
 
 class PortError(InputError):
@@ -38,6 +40,16 @@ class PortError(InputError):
 
 class LinkDown(DeviceError):
     """The device behind a `SerialLink` is gone; the link keeps trying to reconnect."""
+
+
+class WriteRefused(DeviceError):
+    """A gated write was refused (an e-stop latched first); nothing more of it was written."""
+
+
+def _fd_of(port: serial.SerialBase) -> int | None:
+    """The descriptor of a posix port opened non-blocking (pyserial's default), else None."""
+    fd = getattr(port, "fd", None)
+    return fd if isinstance(fd, int) and type(port).__name__ == "Serial" else None
 
 
 def _port_error(url: str, exc: BaseException) -> PortError:
@@ -132,8 +144,12 @@ class SerialLink:
     `read`/`write` notice the device going away (SerialException / OSError), report
     'down' through `on_state`, and later calls reconnect with exponential backoff
     (from `backoff[0]` doubling up to `backoff[1]` seconds), reporting 'up' again.
-    Writes hold a lock, so an e-stop can be written from any thread while another
-    thread is blocked in `read`. Reads never block longer than about `timeout_s`.
+    Writes are serialised, never interleaved, and each chunk goes out under a wire lock
+    that is held only for one non-blocking system call, never while waiting for room:
+    `write_urgent` (the stop) takes only that lock, so no writer, however stuck, delays
+    it, and a gated `write` (a move) checks its gate under the same lock, so nothing of it
+    goes out after an urgent write that latched the gate first. Reads never block longer
+    than about `timeout_s`.
     """
 
     def __init__(
@@ -161,6 +177,8 @@ class SerialLink:
         self._clock = clock
         self._opener = opener
         self._write_lock = threading.Lock()
+        # Held only around one non-blocking write (or the urgent flush + write): never waits.
+        self._wire_lock = threading.Lock()
         # Guards _port and the reconnect bookkeeping; never held while blocked in I/O.
         self._state_lock = threading.Lock()
         self._port: serial.SerialBase | None = None
@@ -265,15 +283,60 @@ class SerialLink:
             self._lost(port, exc)
             return first
 
-    def write(self, data: bytes) -> None:
-        """Write all of `data` now; raises `LinkDown` when the device is gone.
+    def write(self, data: bytes, *, allowed: Callable[[], bool] | None = None) -> None:
+        """Write all of `data`; raises `LinkDown` when the device is gone.
 
-        Thread-safe: concurrent writers are serialised, never interleaved.
+        Thread-safe: concurrent writers are serialised, never interleaved. `allowed` (a
+        gate) is asked under the wire lock before each chunk: when it says no, the rest is
+        dropped and `WriteRefused` raised. A write that finds no room for `write_timeout`
+        raises `DeviceError` ("write timed out").
         """
         with self._write_lock:
             port = self._current()
             if port is None:
                 raise LinkDown(f"{self.url}: link down ({self.last_error or 'not connected'})")
+            fd = _fd_of(port)
+            if fd is None:
+                self._write_whole(port, data, allowed)
+            else:
+                self._write_chunks(port, fd, data, allowed)
+
+    def _write_chunks(
+        self, port: serial.SerialBase, fd: int, data: bytes, allowed: Callable[[], bool] | None
+    ) -> None:
+        view = memoryview(data)
+        deadline = time.monotonic() + float(port.write_timeout or 1.0)
+        while view:
+            with self._wire_lock:
+                if allowed is not None and not allowed():
+                    raise WriteRefused(f"{self.url}: write refused (e-stop latched)")
+                try:
+                    n = os.write(fd, view)
+                except (BlockingIOError, InterruptedError):
+                    n = 0
+                except OSError as exc:
+                    self._lost(port, exc)
+                    raise LinkDown(f"{self.url}: link down ({exc})") from exc
+            view = view[n:]
+            if not view:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise DeviceError(f"{self.url}: write timed out")
+            try:
+                select.select([], [fd], [], min(left, _WRITE_POLL_S))
+            except (OSError, ValueError) as exc:
+                self._lost(port, exc)
+                raise LinkDown(f"{self.url}: link down ({exc})") from exc
+
+    def _write_whole(
+        self, port: serial.SerialBase, data: bytes, allowed: Callable[[], bool] | None
+    ) -> None:
+        # A URL port (socket://, rfc2217://, loop://) has no descriptor to poll: one blocking
+        # write under the wire lock, the best such a port allows.
+        with self._wire_lock:
+            if allowed is not None and not allowed():
+                raise WriteRefused(f"{self.url}: write refused (e-stop latched)")
             try:
                 port.write(data)
                 port.flush()
@@ -282,6 +345,32 @@ class SerialLink:
             except _IO_ERRORS as exc:
                 self._lost(port, exc)
                 raise LinkDown(f"{self.url}: link down ({exc})") from exc
+
+    def write_urgent(self, data: bytes) -> None:
+        """Write `data` now, ahead of every other writer: output still queued is discarded.
+
+        Never waits for the write lock another writer holds; the wire lock it takes is
+        only ever held for one non-blocking call. Raises `LinkDown` when the device is gone.
+        """
+        port = self._current()
+        if port is None:
+            raise LinkDown(f"{self.url}: link down ({self.last_error or 'not connected'})")
+        fd = _fd_of(port)
+        with self._wire_lock:
+            try:
+                # Bytes not yet sent (a move line stuck behind a flood) must not follow a stop.
+                port.reset_output_buffer()
+                if fd is None:
+                    port.write(data)
+                    return
+                sent = os.write(fd, data)
+            except (BlockingIOError, InterruptedError):
+                sent = 0
+            except _IO_ERRORS as exc:
+                self._lost(port, exc)
+                raise LinkDown(f"{self.url}: link down ({exc})") from exc
+        if sent < len(data):
+            raise DeviceError(f"{self.url}: no room for an urgent write")
 
     def reset_input(self) -> None:
         """Drop whatever the device sent that nobody has read yet."""

@@ -54,6 +54,12 @@ class TwinFaults:
         """The wheels cannot turn: motion commands are accepted but the robot stays put."""
         self.dead = False
         """Nothing gets through either way; the robot keeps doing what it was doing."""
+        self.lose_replies = 0
+        """The next N replies (keypad: echoed bytes; position: lines) are lost on the way."""
+        self.mute_until_s = 0.0
+        """Every reply is lost until this simulated time (`FirebirdTwin.mute_for`)."""
+        self.lose_stops = 0
+        """The next N stops (keypad `5`, position `S`) are lost on the way to the robot."""
 
 
 @dataclass(frozen=True)
@@ -201,6 +207,20 @@ class FirebirdTwin:
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"x")
 
+    def mute_for(self, seconds: float) -> None:
+        """Lose every reply for the next `seconds` of simulated time."""
+        with self._lock:
+            self._advance()
+            self.faults.mute_until_s = self._sim + seconds
+
+    def inject_noise(self, data: bytes = b"x") -> None:
+        """Line noise: `data` arrives at the robot now, as if the host had sent it."""
+        with self._lock:
+            self._advance()
+            self._log(f"noise {data!r}")
+            for byte in data:
+                self._receive(byte)
+
     @property
     def plugged(self) -> bool:
         return self._master is not None
@@ -334,6 +354,10 @@ class FirebirdTwin:
     def _send(self, text: str | bytes) -> None:
         if self.faults.no_echo or self.faults.dead or self._master is None:
             return
+        if self.faults.lose_replies > 0 or self._sim < self.faults.mute_until_s:
+            self.faults.lose_replies = max(0, self.faults.lose_replies - 1)
+            self._log(f"lost reply {text!r}")
+            return
         data = text if isinstance(text, bytes) else (text + "\n").encode("ascii")
         with contextlib.suppress(OSError):
             os.write(self._master, data)
@@ -386,8 +410,17 @@ class FirebirdTwin:
         else:
             self._position_byte(byte)
 
+    def _stop_lost(self) -> bool:
+        if self.faults.lose_stops <= 0:
+            return False
+        self.faults.lose_stops -= 1
+        self._log("lost stop")
+        return True
+
     # -- keypad firmware (NEX Robotics / e-Yantra serial example) -----------------------
     def _keypad(self, byte: int) -> None:
+        if byte == 0x35 and self._stop_lost():
+            return
         # The stock ISR echoes first (UDR0 = data), whatever the byte, then acts on it.
         self._send(bytes([byte]))
         key = chr(byte)
@@ -421,6 +454,8 @@ class FirebirdTwin:
     def _position_line(self, line: str) -> None:
         if len(line) > _MAX_LINE:
             self._send("ERR syntax line too long")
+            return
+        if line == "S" and self._stop_lost():
             return
         parts = line.split()
         op = parts[0]  # case-sensitive, as specified

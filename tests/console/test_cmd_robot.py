@@ -94,7 +94,7 @@ def test_no_echo_during_a_move_is_exit_1_and_the_robot_is_stopped(twin, capsys):
     twin.faults.no_echo = True
     assert robot(twin, "forward", "100") == 1
     err = capsys.readouterr().err
-    assert "after a retry" in err and "stop sent" in err
+    assert "did not" in err and "stop sent" in err
     # The final stop is on the wire when the command exits; the twin acts on it at once.
     deadline = time.monotonic() + 2.0
     while twin.moving is not None and time.monotonic() < deadline:

@@ -372,23 +372,54 @@ def test_keypad_cannot_see_a_stall():
 # -- missing acknowledgements ----------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    ("protocol", "sequence"),
-    [
-        ("keypad", ["rx 8", "rx 5", "rx 8", "rx 5"]),
-        ("position", ["rx F 100", "rx S", "rx F 100", "rx S"]),
-    ],
-)
-def test_no_echo_means_stop_one_retry_then_link_fault(protocol, sequence):
+MOVE_RX = {"keypad": "rx 8", "position": "rx F 100"}
+STOP_RX = {"keypad": "rx 5", "position": "rx S"}
+
+
+@pytest.mark.parametrize("protocol", ["keypad", "position"])
+def test_a_lost_echo_means_stop_then_one_retry(protocol):
+    with rig(protocol) as (twin, driver, _):
+        twin.faults.lose_replies = 1  # the move's own acknowledgement
+        out = driver.move(Forward(100))
+        moves = [e for e in rx(twin) if e == MOVE_RX[protocol]]
+        if protocol == "keypad":
+            # The key was heard (only its echo was lost): stopped, then retried and driven.
+            stops = [e for e in rx(twin) if e == STOP_RX[protocol]]
+            assert out.completed and len(moves) == 2 and len(stops) >= 2
+            assert driver.pose_uncertain  # how far the deaf start went is unknown
+        else:
+            # A short move ends before the OK's timeout: its DONE proves it ran. No retry.
+            assert out.completed and len(moves) == 1 and not driver.pose_uncertain
+            assert abs(driver.pose.x_mm - twin.true_pose.x_mm) < RECKON_MM[protocol]
+
+
+def test_a_lost_ok_on_a_long_move_stops_it_and_its_done_says_how_far():
+    with rig("position") as (twin, driver, _):
+        twin.faults.lose_replies = 1
+        out = driver.move(Forward(2000))
+        assert not out.completed and out.reason == "unacknowledged"
+        assert 0 < out.done < 2000 and twin.moving is None
+        assert rx(twin).count("rx F 2000") == 1  # no retry: it had heard the move
+        assert abs(driver.pose.x_mm - twin.true_pose.x_mm) < RECKON_MM["position"]
+        assert not driver.pose_uncertain
+
+
+@pytest.mark.parametrize("protocol", ["keypad", "position"])
+def test_a_robot_that_never_answers_gets_stops_until_it_does_and_no_second_move(protocol):
     with rig(protocol) as (twin, driver, _):
         twin.faults.no_echo = True
         with pytest.raises(LinkFault):
             driver.move(Forward(100))
-        assert wait_for(lambda: rx(twin) == sequence, 2.0), rx(twin)
+        # The stop is repeated, never the move: a robot whose stop was not confirmed
+        # gets no new move line.
+        assert wait_for(lambda: rx(twin).count(STOP_RX[protocol]) >= 3, 5.0), rx(twin)
+        assert rx(twin).count(MOVE_RX[protocol]) == 1
         assert wait_for(lambda: twin.moving is None, 2.0)
-        assert driver.pose_uncertain
+        assert driver.pose_uncertain and driver.stopper.pending
         assert driver.ping() is False
         twin.faults.no_echo = False
+        # The next repeat is answered: the stop is acknowledged and the repeats end.
+        assert wait_for(lambda: not driver.stopper.pending, 3.0)
         assert driver.ping() is True
         driver.set_pose(twin.true_pose)
         assert not driver.pose_uncertain
@@ -537,14 +568,14 @@ def test_keypad_unplug_mid_move_accounts_the_time_driven():
     with rig("keypad") as (twin, driver, _):
         t, box = _run_in_thread(lambda: driver.move(Forward(400)))
         assert wait_for(lambda: twin.true_pose.x_mm > START.x_mm + 50, 5.0)
-        twin.unplug()  # the stop at the end of the leg cannot get through
+        twin.unplug()  # no stop can get through now
         t.join(10)
         error = box.get("error")
-        assert isinstance(error, LinkFault) and "may be moving" in str(error)
+        assert isinstance(error, LinkFault) and "link down" in str(error)
         assert driver.pose_uncertain
-        # The robot kept driving (nothing could stop it); the driver's estimate is at
-        # least the timed leg, not the start.
-        assert driver.pose.x_mm >= START.x_mm + 350
+        # The robot may drive on (nothing can stop it); the driver's estimate is at least
+        # what was driven when the link went, not the start.
+        assert driver.pose.x_mm >= START.x_mm + 50
 
 
 def test_unplug_during_a_move_is_a_link_fault_not_a_hang():
@@ -613,7 +644,9 @@ def test_a_late_done_after_a_link_fault_still_counts_in_the_pose():
     try:
         with pytest.raises(LinkFault, match="did not report after stop"):
             driver.move(Forward(100))
-        assert [line for _, line in robot.received] == [b"F 100\n", b"S\n", b"S\n"]
+        lines = [line for _, line in robot.received if line.strip()]
+        # The move once, then only stops, repeated because the robot never answers them.
+        assert lines[0] == b"F 100\n" and len(lines) >= 3 and set(lines[1:]) == {b"S\n"}
         assert driver.pose == START and driver.pose_uncertain
         os.write(robot.master, b"DONE F 101.4 STOPPED\n")  # it had driven after all
         assert driver.ping()
