@@ -63,6 +63,17 @@ STEERING = frozenset({"inspect", "abort", "estop", "reset", "dock"})
 _READ_CHUNK = 64 << 10
 
 
+class _Reader(asyncio.StreamReader):
+    """A client's input: a lost connection reads as its end, after everything it sent.
+
+    (A plain StreamReader raises the loss at once, throwing away lines already received,
+    such as an e-stop sent just before the client hung up.)"""
+
+    def set_exception(self, exc: BaseException) -> None:
+        log.debug("connection lost: %s", exc)
+        self.feed_eof()
+
+
 class ServiceError(FieldwatchError):
     """The control socket could not be set up."""
 
@@ -134,9 +145,13 @@ class _Client:
         self.writer.transport.abort()
 
     async def serve(self, engine: Engine) -> None:
+        # Let the loop take in what the client sent before it was accepted: a client that
+        # writes an e-stop and hangs up at once makes the snapshot's write fail, and the
+        # connection closes with it; what was read by then is still read below.
+        for _ in range(2):
+            await asyncio.sleep(0)
         snapshot, self.sub = engine.attach(self.service.max_events)
-        if not self.send(snapshot):
-            return
+        self.send(snapshot)
         pump = asyncio.create_task(self._pump(), name=f"{self.name} events")
         worker = asyncio.create_task(self._work(engine), name=f"{self.name} commands")
         try:
@@ -193,7 +208,7 @@ class _Client:
         buf = bytearray()
         skipping = False
         limit = self.service.max_line
-        while not self.closed:
+        while True:  # until the end of what the client sent, even once it is closed
             try:
                 chunk = await self.reader.read(_READ_CHUNK)
             except (ConnectionError, OSError):
@@ -234,6 +249,8 @@ class _Client:
         if isinstance(cmd, dict) and cmd.get("cmd") == "estop":
             self._estop(engine, cmd)
             return
+        if self.closed:
+            return  # a client already gone (or dropped): only its e-stops still count
         if len(self.queue) >= MAX_WAITING:
             self.send(
                 _refuse(f"more than {MAX_WAITING} commands waiting for replies", _reply_id(cmd))
@@ -376,8 +393,14 @@ class Service:
         await self._clear_stale()
         old = os.umask(0o777 & ~self.mode)
         try:
-            self._server = await asyncio.start_unix_server(
-                self._accept, path=str(self.path), backlog=BACKLOG
+            loop = asyncio.get_running_loop()
+
+            def protocol() -> asyncio.StreamReaderProtocol:
+                # asyncio.start_unix_server's own factory, with the reader above.
+                return asyncio.StreamReaderProtocol(_Reader(loop=loop), self._accept, loop=loop)
+
+            self._server = await loop.create_unix_server(
+                protocol, path=str(self.path), backlog=BACKLOG
             )
         except OSError as exc:
             raise ServiceError(f"{self.path}: cannot listen ({exc.strerror or exc})") from None

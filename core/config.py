@@ -115,6 +115,8 @@ class ServiceConfig:
 
     socket: Path | None = None
     """None: the service's default location."""
+    max_clients: int = 64
+    """Clients connected at once; the next one is told so and closed."""
 
 
 def _paper_sensors() -> tuple[SensorSpec, ...]:
@@ -410,6 +412,7 @@ CHECKS: Mapping[str, Check] = {
     "camera.source": _non_empty,
     "camera.timeout_s": _positive,
     "camera.retries": lambda v: None if 0 <= v <= 20 else "an integer from 0 to 20",
+    "service.max_clients": lambda v: None if v >= 1 else "an integer of 1 or more",
 }
 """Value checks by `section.key` (sensors: for every entry)."""
 
@@ -594,7 +597,7 @@ def _parse(doc: dict[str, Any], base: Path) -> Config:
     storage, _ = _build(StorageConfig, doc.get("storage", {}), "storage", "storage")
     storage = StorageConfig(data_dir=_resolve(base, storage.data_dir))
     service, _ = _build(ServiceConfig, doc.get("service", {}), "service", "service")
-    service = ServiceConfig(socket=_resolve(base, service.socket))
+    service = dataclasses.replace(service, socket=_resolve(base, service.socket))
 
     return Config(
         field=field_cfg,

@@ -107,7 +107,7 @@ def test_every_value_is_read_into_its_field(tmp_path: Path) -> None:
         dispatch={"auto": False, "cooldown_s": 60},
         camera={"source": "0", "timeout_s": 2, "retries": 0},
         storage={"data_dir": "data"},
-        service={"socket": "/run/fw.sock"},
+        service={"socket": "/run/fw.sock", "max_clients": 8},
     )
     c = load_config(write(tmp_path, doc))
     p = c.field.params
@@ -131,6 +131,7 @@ def test_every_value_is_read_into_its_field(tmp_path: Path) -> None:
     # Relative paths are relative to the config file, absolute ones are kept.
     assert c.storage.data_dir == tmp_path / "data"
     assert c.service.socket == Path("/run/fw.sock")
+    assert c.service.max_clients == 8
 
 
 def test_config_is_frozen(tmp_path: Path) -> None:
@@ -223,6 +224,8 @@ def test_unknown_key_far_from_anything_lists_the_known_ones(tmp_path: Path) -> N
         ({"dispatch": {"cooldown_s": -5}}, "dispatch.cooldown_s", "-5", "0 or more"),
         ({"robot": 5}, "robot", "5", "a table"),
         ({"storage": {"data_dir": ""}}, "storage.data_dir", '""', "a path"),
+        ({"service": {"max_clients": 0}}, "service.max_clients", "0", "1 or more"),
+        ({"service": {"max_clients": 1.5}}, "service.max_clients", "1.5", "an integer"),
     ],
 )
 def test_wrong_values_name_key_value_and_expectation(
