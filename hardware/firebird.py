@@ -41,6 +41,8 @@ from hardware.serialport import LinkDown, SerialLink, WriteRefused
 __all__ = ["AsyncFirebird", "DoneReport", "FirebirdDriver", "LinkFault", "parse_done"]
 
 _STOP_KEY = KEY_STOP.decode()
+STOP_REPEATS = 4
+"""Unanswered repeats of a stop (one `ack_timeout_s` apart) before the link is declared down."""
 
 
 class LinkFault(DeviceError):
@@ -115,6 +117,7 @@ class FirebirdDriver:
             link,
             stop_frame(spec.protocol),
             period_s=spec.ack_timeout_s / self._scale,
+            down_after=STOP_REPEATS,
             on_down=lambda: self._set_responsive(False),
         )
         """The stop's own path; `stopper.writes` counts the stop frames written."""
@@ -272,7 +275,8 @@ class FirebirdDriver:
         """Stop (unless sent already) and wait for the robot's answer; its time, or None."""
         if send or not self.stopper.pending:
             self.stopper.send()
-        if self.stopper.wait(self._real(2 * self.spec.ack_timeout_s)):
+        # As long as the stop sender repeats before it declares the link down.
+        if self.stopper.wait(self._real((STOP_REPEATS + 1) * self.spec.ack_timeout_s)):
             return self.stopper.acked_at
         return None
 

@@ -60,6 +60,9 @@ class TwinFaults:
         """Every reply is lost until this simulated time (`FirebirdTwin.mute_for`)."""
         self.lose_stops = 0
         """The next N stops (keypad `5`, position `S`) are lost on the way to the robot."""
+        self.rx_bytes_per_s = 0.0
+        """When positive, the robot takes in at most this many bytes a (wall) second, as a
+        slow radio does: a host that writes faster fills the link's buffers."""
 
 
 @dataclass(frozen=True)
@@ -378,8 +381,9 @@ class FirebirdTwin:
                     os.read(self._wake_r, 64)
             if master is None or master not in ready:
                 continue
+            rate = self.faults.rx_bytes_per_s
             try:
-                data = os.read(master, 4096)
+                data = os.read(master, max(1, int(rate * 0.01)) if rate > 0 else 4096)
             except (BlockingIOError, InterruptedError):
                 continue
             except OSError:
@@ -391,6 +395,8 @@ class FirebirdTwin:
                 self._advance()
                 for byte in data:
                     self._receive(byte)
+            if rate > 0:
+                time.sleep(len(data) / rate)
 
     def _next_event_s(self) -> float:
         """Wall seconds until the current move finishes, bounded for a lively loop."""
