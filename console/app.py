@@ -461,7 +461,13 @@ class FieldwatchApp(App[int]):
         ]
 
     async def action_quit(self) -> None:
-        """Leave the console. An attached console only disconnects: the service keeps running."""
+        """Leave the console. An attached console only disconnects: the service keeps running.
+
+        With the engine in-process the robot is halted first, before anything is torn down.
+        """
+        halt = getattr(self._engine, "halt_robot", None)
+        if callable(halt):
+            halt()
         self._quitting = True
         client, self._client = self._client, None
         if client is not None:

@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 from importlib import import_module
 
+from console import lifecycle
 from core.errors import FieldwatchError, InputError
 
 # Subcommand modules under console.commands, in the order `--help` lists them.
@@ -55,7 +56,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(["console"])
         run = args.run
     try:
-        return int(run(args) or 0)
+        try:
+            return int(run(args) or 0)
+        except BaseException:
+            # Last resort: whatever escaped, no robot of this process is left driving.
+            lifecycle.halt_all()
+            raise
     except InputError as exc:
         print(f"fieldwatch: error: {exc}", file=sys.stderr)
         return 2

@@ -5,6 +5,8 @@ twins on real pseudo-terminals, the real drivers); `build_from_config` on the ha
 configuration file names (any device given as `"sim"` is simulated). Both return a
 `System`; `await system.start()` starts the engine (which stops the robot first) and
 `await system.close()` stops it, the robot first, then the adapters and the world.
+`system.halt_robot()` stops the robot at once from any thread, a signal handler included:
+every ending of a process is to call it before anything is torn down (`console.lifecycle`).
 The store is written on one worker thread, so the engine's loop never waits for an fsync, and
 planning runs on another, so the loop never waits for a search of a big map.
 """
@@ -17,6 +19,7 @@ import dataclasses
 import functools
 import inspect
 import logging
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -26,6 +29,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from console import lifecycle
 from core.aerial import AerialParams, build_field_map
 from core.calibration import default_profile, load_profile
 from core.clock import Clock, SystemClock
@@ -49,6 +53,8 @@ log = logging.getLogger("fieldwatch.compose")
 
 # Aerial frames may take a while from a network camera; the map is built rarely.
 _AERIAL_TIMEOUT_S = 10.0
+HALT_WAIT_S = 0.5
+"""How long `halt_robot` waits for the stop to be written before it returns anyway."""
 
 
 @dataclass
@@ -67,18 +73,63 @@ class System:
     _closers: list[Callable[[], Any]] = field(default_factory=list)
     _loop: asyncio.AbstractEventLoop | None = None
     _closed: bool = False
+    _halt_token: int | None = None
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
     async def start(self) -> System:
         """Start the engine: the robot is sent a stop before anything else moves."""
         self._loop = asyncio.get_running_loop()
+        self._halt_token = lifecycle.register(self.halt_robot)
         await self.engine.start()
         return self
 
+    def halt_robot(self) -> bool:
+        """Stop the robot now: an e-stop written straight to its wire, ahead of anything.
+
+        Synchronous, callable from any thread (a signal handler in the main thread while
+        asyncio waits included) and never raises. The stop is written on a thread of its
+        own, so a lock held by the code a signal interrupted cannot deadlock it; this waits
+        up to `HALT_WAIT_S` for the write. True when the stop was written in that time.
+        The driver then refuses moves (e-stopped): nothing the engine still does before
+        its teardown can start the robot again. Then comes the orderly `close()`.
+        """
+        driver = getattr(self.robot, "driver", None)
+        if driver is None:
+            return False
+        written = threading.Event()
+        failure: list[BaseException] = []
+
+        def send() -> None:
+            try:
+                driver.estop()
+            except BaseException as exc:  # a dead link: nothing more to do from here
+                failure.append(exc)
+                return
+            written.set()
+
+        try:
+            threading.Thread(target=send, name="fieldwatch-halt", daemon=True).start()
+        except RuntimeError:  # no new threads (the interpreter is shutting down)
+            send()
+        ok = written.wait(HALT_WAIT_S)
+        if not ok:
+            with contextlib.suppress(Exception):
+                why = f"{failure[0]}" if failure else f"not written within {HALT_WAIT_S:g} s"
+                log.error("robot halt failed: %s", why)
+        return ok
+
     async def close(self) -> None:
-        """Stop the engine (it stops the robot first), then the adapters, store and world."""
+        """Halt the robot, stop the engine (it stops the robot again), then the adapters,
+        store and world."""
         if self._closed:
             return
         self._closed = True
+        # The stop goes out on its own thread before anything else: the engine's own stop
+        # waits for a worker thread of the loop, which a slow camera grab may be holding.
+        self.halt_robot()
         try:
             await self.engine.stop()
         except Exception:  # shutting down must go on whatever the engine says
@@ -90,6 +141,9 @@ class System:
                     await out
             except Exception:
                 log.exception("closing %r failed", closer)
+        if self._halt_token is not None:
+            lifecycle.unregister(self._halt_token)
+            self._halt_token = None
 
     async def __aenter__(self) -> System:
         return await self.start()

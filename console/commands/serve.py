@@ -7,11 +7,11 @@ import asyncio
 import contextlib
 import logging
 import os
-import signal
 import socket
 import sys
 from pathlib import Path
 
+from console import lifecycle
 from core.config import load_config
 from core.errors import InputError
 
@@ -25,7 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=(
             "Run the engine headless: logs go to stderr, clients (fieldwatch console --attach, "
             "scripts) connect to the Unix socket, created with mode 0660. Without --config: "
-            "the built-in simulated field. SIGTERM or SIGINT stops the robot, then exits."
+            "the built-in simulated field. SIGHUP, SIGTERM, SIGINT or SIGQUIT stops the robot "
+            "at once, then shuts down in order and exits."
         ),
     )
     p.add_argument("--config", type=Path, metavar="F", help="configuration file (TOML)")
@@ -70,6 +71,12 @@ def run(args: argparse.Namespace) -> int:
         path = config.service.socket
     else:
         path = default_socket_path()
+    from console.spawn import listening
+
+    if listening(path):
+        # Before anything is built: a second engine would open the robot's port and stop
+        # the robot the running service drives.
+        raise InputError(f"{path}: another fieldwatch service is listening there")
     return asyncio.run(_serve(args, config, path))
 
 
@@ -93,8 +100,13 @@ async def _serve(args: argparse.Namespace, config, path: Path) -> int:  # type: 
         system = build_from_config(config, data_dir=args.data_dir, speed=args.speed)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
+
+    def request(signum: int) -> None:
+        loop.call_soon_threadsafe(stop.set)
+
+    # Plain signal handlers (not loop.add_signal_handler): they halt the robot even while
+    # the loop is busy, before the orderly shutdown below starts.
+    shutdown = lifecycle.Shutdown(system.halt_robot, request).install()
     service = Service(system.engine, path)
     try:
         await system.start()
@@ -106,12 +118,18 @@ async def _serve(args: argparse.Namespace, config, path: Path) -> int:  # type: 
         await stop.wait()
         log.info("stopping: robot first")
         _notify("STOPPING=1")
+    except BaseException:
+        # Anything that escapes: the robot is stopped before anything is torn down.
+        system.halt_robot()
+        raise
     finally:
-        # The engine stops the robot before anything else; then the socket goes away.
-        await system.close()
-        await service.stop()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.remove_signal_handler(sig)
+        try:
+            # The robot is halted and the engine stopped before anything else; then the
+            # socket goes away.
+            await system.close()
+            await service.stop()
+        finally:
+            shutdown.restore()
     log.info("stopped")
     return 0
 

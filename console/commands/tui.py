@@ -1,20 +1,35 @@
-"""`fieldwatch console`: the operator console, in-process or attached to `fieldwatch serve`."""
+"""`fieldwatch console`: the operator console, attached to `fieldwatch serve` or in-process.
+
+With a real robot in the configuration the console is a client of the service, so a
+dropped SSH session takes only the window with it: it attaches to the service answering on
+the configuration's socket, or starts one detached from the terminal and attaches to that
+(`console.spawn`). The built-in simulated field, a configuration whose robot is simulated,
+and `--in-process` run the engine in the console's own process; then every ending the
+process can catch (hang-up, SIGTERM, SIGINT, SIGQUIT, an unhandled exception, `q`) stops
+the robot first (`console.lifecycle`), and monitoring ends with the console.
+"""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from console import lifecycle
+from core.config import SIM
 from core.errors import FieldwatchError, InputError
 
 if TYPE_CHECKING:
     from console.app import FieldwatchApp
     from console.compose import System
+    from core.config import Config
 
 DEMO_SPEED = 10.0
 """How much faster than real time the built-in simulated field runs by default."""
+CLOSE_TIMEOUT_S = 10.0
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -23,14 +38,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="operator console (TUI), on the simulated field without a config",
         description=(
             "The operator console. Without options: an engine in this process on the "
-            "built-in simulated field. --config: an engine on the hardware the file "
-            "describes. --attach: a client of `fieldwatch serve` (quitting never stops it)."
+            "built-in simulated field. --config with a real robot: a client of the "
+            "`fieldwatch serve` on the configuration's control socket, started (detached, "
+            "it outlives the terminal) when none answers; with a simulated robot, or with "
+            "--in-process, an engine in this process (a hang-up then stops the robot and "
+            "ends the monitoring). --attach: a client of the service on SOCKET."
         ),
     )
     where = p.add_mutually_exclusive_group()
     where.add_argument("--config", type=Path, metavar="F", help="configuration file (TOML)")
     where.add_argument(
         "--attach", metavar="SOCKET", help="control socket of a running `fieldwatch serve`"
+    )
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help=(
+            "run the engine in this process even with a real robot: quitting or a hang-up "
+            "stops the robot and the monitoring"
+        ),
     )
     p.add_argument(
         "--speed",
@@ -47,9 +73,27 @@ def run(args: argparse.Namespace) -> int:
     # Before anything is built: a simulated field would start its twins for nothing.
     if not (sys.stdin.isatty() and sys.stdout.isatty()):
         raise FieldwatchError("the console needs a terminal (without one: fieldwatch serve)")
-    app = build_app(args)
-    app.run()
-    return int(app.return_code or 0)
+    from console.app import ConsoleOptions, FieldwatchApp
+
+    config = _load(args)
+    if args.attach:
+        path = str(args.attach)
+        return run_app(_attached_app(path, f"attached to {path}"), None)
+    if config is not None and not args.in_process and config.robot.port != SIM:
+        from console.spawn import ensure_service
+
+        sock, line = ensure_service(config, args.config)
+        print(f"fieldwatch: {line}", file=sys.stderr, flush=True)
+        app = _attached_app(str(sock), f"{args.config} via service {sock}")
+        app.state.note(line)
+        return run_app(app, None)
+    from console.engine_client import InProcessClient
+
+    system, target = _system(args, config)
+    app = FieldwatchApp(
+        lambda: InProcessClient(system.engine), ConsoleOptions(target=target), engine=system
+    )
+    return run_app(app, system)
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -58,36 +102,74 @@ def check_args(args: argparse.Namespace) -> None:
         raise InputError("--speed is for the built-in simulated field (no --config, --attach)")
     if args.speed is not None and not args.speed > 0:
         raise InputError(f"--speed must be a positive number, got {args.speed:g}")
+    if getattr(args, "in_process", False) and args.attach:
+        raise InputError("--in-process runs an engine here; --attach uses a service's")
     if args.config is not None and not Path(args.config).is_file():
         raise InputError(f"config file not found: {args.config}")
 
 
-def build_app(args: argparse.Namespace) -> FieldwatchApp:
-    """The console app the arguments ask for (not yet running)."""
+def run_app(app: FieldwatchApp, system: System | None) -> int:
+    """Run the console until it quits; with an in-process `system`, whatever ends it (a
+    signal, an exception, `q`) stops the robot before anything is torn down."""
+    halt = system.halt_robot if system is not None else None
+    phase = ["starting"]
+
+    def request(signum: int) -> None:
+        if phase[0] == "starting":
+            raise SystemExit(0)  # the app is not running yet: do not start it
+        if phase[0] != "running":
+            return  # the teardown is under way already
+        with contextlib.suppress(RuntimeError):
+            # In the main thread, inside the app's loop: hand the quit to the loop.
+            loop = asyncio.get_running_loop()
+            loop.call_soon_threadsafe(app.call_later, app.action_quit)
+
+    with lifecycle.Shutdown(halt, request):
+        try:
+            phase[0] = "running"
+            app.run()
+        except BaseException:
+            if system is not None:
+                system.halt_robot()
+            raise
+        finally:
+            phase[0] = "ending"
+            if system is not None and not system.closed:
+                # The app ended without leaving the engine (it failed, or never ran).
+                system.halt_robot()
+                _close(system)
+    return int(app.return_code or 0)
+
+
+def _close(system: System) -> None:
+    async def close() -> None:
+        await asyncio.wait_for(system.close(), CLOSE_TIMEOUT_S)
+
+    try:
+        asyncio.run(close())
+    except Exception as exc:
+        print(f"fieldwatch: closing the engine: {exc or type(exc).__name__}", file=sys.stderr)
+
+
+def _attached_app(path: str, target: str) -> FieldwatchApp:
     from console.app import ConsoleOptions, FieldwatchApp
-    from console.engine_client import InProcessClient
+    from console.socket_client import SocketClient
 
-    check_args(args)
-    if args.attach:
-        from console.socket_client import SocketClient
-
-        path = str(args.attach)
-        return FieldwatchApp(
-            lambda: SocketClient(path), ConsoleOptions(target=f"attached to {path}")
-        )
-    system, target = _system(args)
-    return FieldwatchApp(
-        lambda: InProcessClient(system.engine), ConsoleOptions(target=target), engine=system
-    )
+    return FieldwatchApp(lambda: SocketClient(path), ConsoleOptions(target=target))
 
 
-def _system(args: argparse.Namespace) -> tuple[System, str]:
+def _load(args: argparse.Namespace) -> Config | None:
+    if args.config is None:
+        return None
+    from core.config import load_config
+
+    return load_config(args.config)
+
+
+def _system(args: argparse.Namespace, config: Config | None) -> tuple[System, str]:
     from console.compose import build_from_config, build_simulated
 
-    if args.config is not None:
-        from core.config import load_config
-
-        config = load_config(args.config)
+    if config is not None:
         return build_from_config(config), f"{args.config} (in-process)"
     speed = args.speed or DEMO_SPEED
     system = build_simulated(speed, store=False)
