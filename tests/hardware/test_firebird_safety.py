@@ -7,6 +7,7 @@ robot that is really stopped within a second.
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
 
@@ -171,3 +172,42 @@ def test_a_lost_ok_and_done_leave_the_pose_uncertain_not_zero():
             assert driver.pose_uncertain, (out, moved)
         else:
             assert driver.pose_uncertain or out is None
+
+
+# -- finding 5, in the engine: the stop waited in the thread pool behind map rebuilds ----
+
+
+@pytest.mark.parametrize("protocol", ["keypad", "position"])
+async def test_an_estop_does_not_wait_for_a_thread_pool_full_of_map_rebuilds(protocol):
+    from core.engine import Engine
+    from hardware.firebird import AsyncFirebird
+    from hardware.sim.world import SimWorld
+
+    fmap = SimWorld().field_map
+    gate = threading.Event()
+
+    async def slow_map():
+        # A rebuild that holds a worker of the default pool, as the aerial pipeline does.
+        await asyncio.to_thread(gate.wait, 20.0)
+        return fmap
+
+    with rig(protocol) as (twin, driver, _):
+        engine = Engine(fmap, sensors=[], robot=AsyncFirebird(driver), map_source=slow_map)
+        rebuilds = [asyncio.create_task(engine.handle({"cmd": "refresh_map"})) for _ in range(128)]
+        try:
+            await asyncio.sleep(0.2)  # every worker of the default pool is busy now
+            t0 = twin.sim_s
+            started = time.monotonic()
+            reply = await asyncio.wait_for(engine.handle({"id": 9, "cmd": "estop"}), 5.0)
+            took = time.monotonic() - started
+            assert reply == {"type": "reply", "id": 9, "ok": True}
+            assert took < 0.2, f"e-stop reply after {took * 1000:.0f} ms"
+            # Checked on a thread of its own: the default pool is the one kept busy.
+            checker, box = _run_in_thread(lambda: assert_held(twin, protocol, t0))
+            while checker.is_alive():
+                await asyncio.sleep(0.01)
+            assert "error" not in box, box["error"]
+            assert driver.estopped and engine.robot_state == "estopped"
+        finally:
+            gate.set()
+            await asyncio.gather(*rebuilds)
