@@ -83,6 +83,41 @@ def _call_quietly(fn: Callable[..., Any], *args: Any) -> None:
             log.exception("%r failed", fn)
 
 
+def release_dead_terminal() -> bool:
+    """After a hang-up: put /dev/null in place of a terminal that has gone away.
+
+    Every write to a hung-up terminal fails (EIO), and a TUI that cannot write cannot shut
+    down in order; with /dev/null behind its file descriptors it can. A terminal still
+    there (a SIGHUP sent by hand) is left alone. True when the terminal was replaced.
+    """
+    gone = [fd for fd in (0, 1, 2) if _hung_up(fd)]
+    if not gone:
+        return False
+    null = os.open(os.devnull, os.O_RDWR)
+    try:
+        for fd in gone:
+            os.dup2(null, fd)
+    finally:
+        os.close(null)
+    return True
+
+
+def _hung_up(fd: int) -> bool:
+    """True when `fd` is a terminal that has been hung up (it no longer answers as a tty)."""
+    try:
+        os.fstat(fd)
+    except OSError:
+        return False
+    if os.isatty(fd):
+        return False
+    # A hung-up tty refuses every terminal request; /dev/pts and /dev/tty* stay its name.
+    try:
+        name = os.readlink(f"/proc/self/fd/{fd}")
+    except OSError:
+        return False
+    return name.startswith(("/dev/pts/", "/dev/tty", "/dev/console"))
+
+
 def signal_name(signum: int) -> str:
     try:
         return signal.Signals(signum).name
@@ -104,9 +139,12 @@ class Shutdown:
         *,
         signals: tuple[int, ...] = HALT_SIGNALS,
         deadline_s: float | None = DEADLINE_S,
+        on_hangup: Callable[[], Any] | None = None,
     ) -> None:
+        """`on_hangup` runs (after the halt) when SIGHUP comes, e.g. `release_dead_terminal`."""
         self.halt = halt
         self.request = request
+        self.on_hangup = on_hangup
         self.signals = tuple(int(s) for s in signals)
         self.deadline_s = deadline_s
         self.signum: int | None = None
@@ -183,11 +221,15 @@ class Shutdown:
                 self._first(hits[0])
                 if self.halt is not None:
                     _call_quietly(self.halt)
+                if signal.SIGHUP in hits and self.on_hangup is not None:
+                    _call_quietly(self.on_hangup)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         """The Python-level handler, in the main thread: halt, then ask for the shutdown."""
         if self.halt is not None:
             _call_quietly(self.halt)
+        if signum == signal.SIGHUP and self.on_hangup is not None:
+            _call_quietly(self.on_hangup)
         self._first(signum)
         if not self._logged:
             self._logged = True

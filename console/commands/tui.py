@@ -15,6 +15,7 @@ import argparse
 import asyncio
 import contextlib
 import sys
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -124,7 +125,11 @@ def run_app(app: FieldwatchApp, system: System | None) -> int:
             loop = asyncio.get_running_loop()
             loop.call_soon_threadsafe(app.call_later, app.action_quit)
 
-    with lifecycle.Shutdown(halt, request):
+    def on_hangup() -> None:
+        if lifecycle.release_dead_terminal():
+            _drain_dead_writer(app)
+
+    with lifecycle.Shutdown(halt, request, on_hangup=on_hangup):
         try:
             phase[0] = "running"
             app.run()
@@ -139,6 +144,23 @@ def run_app(app: FieldwatchApp, system: System | None) -> int:
                 system.halt_robot()
                 _close(system)
     return int(app.return_code or 0)
+
+
+def _drain_dead_writer(app: FieldwatchApp) -> None:
+    """Should Textual's output thread have died on the hung-up terminal (EIO) before
+    /dev/null replaced it, keep its queue drained: the app's writes would block on a full
+    queue and its shutdown with them. (The shutdown deadline covers anything else.)"""
+    writer = getattr(getattr(app, "_driver", None), "_writer_thread", None)
+    queue = getattr(writer, "_queue", None)
+    if writer is None or queue is None or not hasattr(queue, "get"):
+        return
+
+    def drain() -> None:
+        writer.join()
+        while queue.get() is not None:
+            pass
+
+    threading.Thread(target=drain, name="fieldwatch-dead-tty", daemon=True).start()
 
 
 def _close(system: System) -> None:
