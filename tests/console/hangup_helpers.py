@@ -130,11 +130,7 @@ def kill_quietly(pid: int, timeout_s: float = 10.0) -> None:
             try:
                 done, _ = os.waitpid(pid, os.WNOHANG)
             except ChildProcessError:  # not our child: is it still there?
-                try:
-                    os.kill(pid, 0)
-                except ProcessLookupError:
-                    return
-                done = 0
+                done = 0 if alive(pid) else pid
             if done:
                 return
             time.sleep(0.05)
