@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Awaitable
 from typing import Any
 
 from core.engine import Engine, Subscription
@@ -39,8 +39,16 @@ class InProcessClient:
         async for message in sub:
             yield _wire(message)
 
-    async def command(self, cmd: Message) -> Message:
-        """One command -> its reply (`ok` false for anything malformed, never an exception)."""
+    def command(self, cmd: Message) -> Awaitable[Message]:
+        """One command -> its reply (`ok` false for anything malformed, never an exception).
+
+        A plain function returning the awaitable: the e-stop latch's generation is read when
+        the command is sent, not when a task gets round to it, so a `reset` sent before an
+        `estop` can never clear it (the service does the same on each line's arrival).
+        """
+        return self._command(cmd, self._engine.latch_generation)
+
+    async def _command(self, cmd: Message, seen: int) -> Message:
         try:
             wire = _wire(cmd)
         except (TypeError, ValueError) as exc:
@@ -51,7 +59,7 @@ class InProcessClient:
                 "ok": False,
                 "error": f"command is not JSON: {exc}",
             }
-        return _wire(await self._engine.handle(wire))
+        return _wire(await self._engine.handle(wire, seen_latch=seen))
 
     async def close(self) -> None:
         """Stop receiving events; the engine and the robot carry on."""

@@ -68,3 +68,17 @@ async def test_a_client_that_does_not_read_is_dropped_not_waited_for() -> None:
     s1 = next(s for s in snap["subfields"] if s["id"] == "S1")
     assert s1["vwc_pct"] == 39.0
     await rig.engine.stop()
+
+
+async def test_a_reset_sent_before_an_estop_cannot_clear_it(tmp_path: Path) -> None:
+    rig = await make_rig(tmp_path)
+    client = InProcessClient(rig.engine)
+    await client.connect()
+    assert (await client.command({"id": 1, "cmd": "estop"}))["ok"]
+    # Reset is sent, then e-stop; the reset's task gets to run only after the e-stop did.
+    reset = client.command({"id": 2, "cmd": "reset"})
+    assert (await client.command({"id": 3, "cmd": "estop"}))["ok"]
+    reply = await asyncio.wait_for(reset, 5.0)
+    assert not reply["ok"] and "e-stop" in reply["error"], reply
+    assert rig.engine.robot_state == "estopped" and rig.robot.estopped
+    await client.close()
