@@ -115,8 +115,11 @@ def start_service(config_file: str | Path, sock: Path, data_dir: Path) -> Starte
         out.write(f"--- {stamp} started by fieldwatch console (pid {os.getpid()})\n".encode())
         out.flush()
         try:
+            # Not the console's systemd unit, should it have one: the service is no part of it.
+            env = {k: v for k, v in os.environ.items() if k != "NOTIFY_SOCKET"}
             process = subprocess.Popen(
                 cmd,
+                env=env,
                 stdin=subprocess.DEVNULL,
                 stdout=out,
                 stderr=out,

@@ -104,10 +104,10 @@ async def _serve(args: argparse.Namespace, config, path: Path) -> int:  # type: 
     def request(signum: int) -> None:
         loop.call_soon_threadsafe(stop.set)
 
+    service = Service(system.engine, path)
     # Plain signal handlers (not loop.add_signal_handler): they halt the robot even while
     # the loop is busy, before the orderly shutdown below starts.
     shutdown = lifecycle.Shutdown(system.halt_robot, request).install()
-    service = Service(system.engine, path)
     try:
         await system.start()
         await service.start()

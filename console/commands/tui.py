@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import sys
 import threading
 from pathlib import Path
@@ -113,17 +112,19 @@ def run_app(app: FieldwatchApp, system: System | None) -> int:
     """Run the console until it quits; with an in-process `system`, whatever ends it (a
     signal, an exception, `q`) stops the robot before anything is torn down."""
     halt = system.halt_robot if system is not None else None
-    phase = ["starting"]
+    ending = threading.Event()
 
     def request(signum: int) -> None:
-        if phase[0] == "starting":
-            raise SystemExit(0)  # the app is not running yet: do not start it
-        if phase[0] != "running":
+        if ending.is_set():
             return  # the teardown is under way already
-        with contextlib.suppress(RuntimeError):
-            # In the main thread, inside the app's loop: hand the quit to the loop.
+        try:
             loop = asyncio.get_running_loop()
-            loop.call_soon_threadsafe(app.call_later, app.action_quit)
+        except RuntimeError:
+            # The app's loop is not running (not yet): end here; the robot is halted and
+            # the engine closed below.
+            raise SystemExit(0) from None
+        # In the main thread, inside the app's loop: hand the quit to the loop.
+        loop.call_soon_threadsafe(app.call_later, app.action_quit)
 
     def on_hangup() -> None:
         if lifecycle.release_dead_terminal():
@@ -131,14 +132,13 @@ def run_app(app: FieldwatchApp, system: System | None) -> int:
 
     with lifecycle.Shutdown(halt, request, on_hangup=on_hangup):
         try:
-            phase[0] = "running"
             app.run()
         except BaseException:
             if system is not None:
                 system.halt_robot()
             raise
         finally:
-            phase[0] = "ending"
+            ending.set()
             if system is not None and not system.closed:
                 # The app ended without leaving the engine (it failed, or never ran).
                 system.halt_robot()

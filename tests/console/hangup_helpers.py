@@ -317,13 +317,13 @@ class PtyConsole:
 
 
 def start_moving(twin: FirebirdTwin, poke: Callable[[], None], timeout_s: float = 25.0) -> None:
-    """Call `poke` (a key press, a command) every 1.5 s until the twin moves."""
+    """Call `poke` (a key press, a command) every 0.7 s until the twin moves."""
     deadline = time.monotonic() + timeout_s
     while twin.moving is None:
         if time.monotonic() > deadline:
             raise AssertionError(f"the robot did not start moving within {timeout_s:g} s")
         poke()
-        until = time.monotonic() + 1.5
+        until = time.monotonic() + 0.7
         while twin.moving is None and time.monotonic() < until:
             time.sleep(0.02)
 
