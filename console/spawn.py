@@ -10,8 +10,8 @@ attaches to that.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
-import json
 import os
 import socket
 import subprocess
@@ -22,13 +22,12 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from core.config import Config
-from core.errors import FieldwatchError, InputError
+from core.errors import FieldwatchError
 from core.paths import data_dir as resolve_data_dir
 
 START_TIMEOUT_S = 15.0
 """How long a console waits for the service it started to answer on its socket."""
 LOG_NAME = "serve.log"
-_PROBE_LIMIT = 64 << 20
 
 
 def socket_path(config: Config) -> Path:
@@ -52,29 +51,28 @@ def listening(path: str | Path, timeout_s: float = 1.0) -> bool:
 
 
 def service_answers(path: str | Path, timeout_s: float = 3.0) -> bool:
-    """True when a fieldwatch service on `path` sends its snapshot within `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    """True when a fieldwatch service on `path` sends its snapshot within `timeout_s`.
+
+    Through `SocketClient`, with its checks: a socket that may be another user's raises
+    `UntrustedSocket` (never attached to, never shadowed by a service of ours).
+    """
+    from console.socket_client import ServiceUnavailable, SocketClient, UntrustedSocket
+
+    async def probe() -> bool:
+        client = SocketClient(str(path))
+        try:
+            snapshot = await asyncio.wait_for(client.connect(), timeout_s)
+        finally:
+            with contextlib.suppress(Exception):
+                await client.close()
+        return isinstance(snapshot, dict) and snapshot.get("type") == "snapshot"
+
     try:
-        conn.settimeout(timeout_s)
-        conn.connect(str(path))
-        buf = bytearray()
-        while b"\n" not in buf and len(buf) < _PROBE_LIMIT:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return False
-            conn.settimeout(left)
-            chunk = conn.recv(1 << 16)
-            if not chunk:
-                return False
-            buf += chunk
-        line = bytes(buf).split(b"\n", 1)[0]
-        message = json.loads(line)
-    except (OSError, ValueError):
+        return asyncio.run(probe())
+    except UntrustedSocket:
+        raise
+    except (ServiceUnavailable, TimeoutError, OSError, ValueError, FieldwatchError):
         return False
-    finally:
-        conn.close()
-    return isinstance(message, dict) and message.get("type") == "snapshot"
 
 
 @dataclass
@@ -136,8 +134,12 @@ def wait_until_answering(sock: Path, started: Started, timeout_s: float = START_
     (it is then stopped: it never runs on unseen)."""
     deadline = time.monotonic() + timeout_s
     while True:
-        if service_answers(sock, timeout_s=1.0):
-            return  # ours, or one that won a race to the socket: either will do
+        try:
+            if service_answers(sock, timeout_s=1.0):
+                return  # ours, or one that won a race to the socket: either will do
+        except FieldwatchError:
+            stop_started(started)  # a socket we must not use: ours is not wanted either
+            raise
         code = started.process.poll()
         if code is not None:
             raise FieldwatchError(
@@ -183,8 +185,7 @@ def ensure_service(config: Config, config_file: str | Path) -> tuple[Path, str]:
     sock = socket_path(config)
     if service_answers(sock):
         return sock, f"attached to the fieldwatch service already running on {sock}"
-    if not sock.parent.is_dir():
-        raise InputError(f"{sock}: directory {sock.parent} does not exist")
+    # (A missing or unsafe socket directory is the service's to report: its last log line.)
     directory = resolve_data_dir(config.storage.data_dir)
     started = start_service(config_file, sock, directory)
     wait_until_answering(sock, started)

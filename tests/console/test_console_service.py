@@ -163,3 +163,20 @@ def test_console_in_process_flag_runs_no_service(
         assert console.wait(WAIT_S) == 0
     finally:
         console.close()
+
+
+def test_a_service_that_cannot_start_is_reported_with_its_log(
+    robot: tuple[FirebirdTwin, Path], work: Path
+) -> None:
+    from console.spawn import ensure_service
+    from core.config import load_config
+    from core.errors import FieldwatchError
+
+    _, config = robot
+    text = config.read_text().replace(str(work / "fw.sock"), str(work / "missing" / "fw.sock"))
+    config.write_text(text)
+    with pytest.raises(FieldwatchError) as err:
+        ensure_service(load_config(config), config)
+    message = str(err.value)
+    assert "exited (status 2)" in message and "does not exist" in message, message
+    assert str(work / "data" / "serve.log") in message
