@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP_TEST  := $(VENV)/.stamp-test
 STAMP_BENCH := $(VENV)/.stamp-bench
 
-.PHONY: demo test lint bench screenshots clean
+.PHONY: demo test lint bench races screenshots clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,12 @@ test: lint
 
 bench: $(STAMP_BENCH)
 	$(BIN)/python -m pytest tests/bench -o python_files='bench_*.py' -s -q --timeout=1800 -p no:randomly
+
+# The e-stop race campaigns at full size (make test runs a smaller share of each).
+races: $(STAMP_TEST)
+	FIELDWATCH_ENGINE_RACES=10000 FIELDWATCH_RACES=5000 FIELDWATCH_RACES_BUDGET_S=3000 \
+		$(BIN)/python -m pytest tests/core/test_engine_races.py tests/hardware/test_estop_races.py \
+		-s -q -p no:randomly --timeout=7200
 
 screenshots: $(STAMP_TEST)
 	$(BIN)/python -m console.screenshots screenshots
