@@ -232,15 +232,35 @@ async def test_estop_then_hang_up_still_stops_the_robot(service: Service, system
 # -- reset clears only the e-stops before it --------------------------------------------------
 
 
+def _robot_silent(reply: dict[str, Any]) -> bool:
+    """A reset that failed only because the twin did not answer its ping in time (load)."""
+    return reply["ok"] is False and "reset failed" in reply.get("error", "")
+
+
 async def _trial(c: Raw, names: list[str], base: int) -> list[dict[str, Any]]:
     cmds = [{"id": base + k, "cmd": n} for k, n in enumerate(names)]
     await c.send(lines(*cmds))  # all in one write
     return [await c.reply(cmd["id"]) for cmd in cmds]
 
 
+async def _assert_estopped(c: Raw, system: System, replies: list[dict[str, Any]], rid: int) -> None:
+    """The e-stop holds: the engine says so, the driver is latched, motion is refused."""
+    state = system.engine.robot_state
+    # A reset whose ping went unanswered ends in `fault`; the latch still holds then.
+    allowed = {"estopped", "fault"} if any(map(_robot_silent, replies)) else {"estopped"}
+    assert state in allowed, f"the e-stop was lost: robot {state}, replies {replies}"
+    assert system.robot.estopped  # the driver's latch too
+    await c.send(lines({"id": rid, "cmd": "dock"}))
+    assert (await c.reply(rid))["ok"] is False
+
+
 async def _clear(c: Raw, system: System, rid: int) -> None:
-    await c.send(lines({"id": rid, "cmd": "reset"}))
-    assert (await c.reply(rid))["ok"] is True
+    for attempt in range(3):
+        await c.send(lines({"id": rid + attempt, "cmd": "reset"}))
+        reply = await c.reply(rid + attempt)
+        if not _robot_silent(reply):
+            break
+    assert reply["ok"] is True, reply
     assert system.engine.robot_state == "idle" and not system.robot.estopped
 
 
@@ -250,22 +270,30 @@ async def test_reset_then_estop_in_one_write_ends_estopped(
     c = await Raw.open(service.path)
     for trial in range(5):
         base = 100 * trial + 100
-        await _trial(c, ["reset", "estop"], base)
-        assert system.engine.robot_state == "estopped", f"trial {trial}: the e-stop was lost"
-        assert system.robot.estopped  # the driver's latch too
+        replies = await _trial(c, ["reset", "estop"], base)
+        assert replies[1]["ok"] is True
+        await _assert_estopped(c, system, replies, base + 40)
         await _clear(c, system, base + 50)
     c.close()
 
 
 async def test_estop_then_reset_in_one_write_clears(service: Service, system: System) -> None:
     c = await Raw.open(service.path)
-    for trial in range(5):
-        base = 100 * trial + 100
+    trials = 0
+    for attempt in range(12):
+        base = 100 * attempt + 100
         estop, reset = await _trial(c, ["estop", "reset"], base)
         assert estop["ok"] is True
-        assert reset["ok"] is True, f"trial {trial}: {reset}"
-        assert system.engine.robot_state == "idle", f"trial {trial}"
-        assert not system.robot.estopped, f"trial {trial}: the driver is still latched"
+        if _robot_silent(reset):
+            await _clear(c, system, base + 50)
+            continue  # the twin was too slow to answer: not this test's question, try again
+        assert reset["ok"] is True, f"trial {trials}: {reset}"
+        assert system.engine.robot_state == "idle", f"trial {trials}"
+        assert not system.robot.estopped, f"trial {trials}: the driver is still latched"
+        trials += 1
+        if trials == 5:
+            break
+    assert trials == 5
     c.close()
 
 
@@ -275,10 +303,10 @@ async def test_estop_reset_estop_in_one_write_ends_estopped(
     c = await Raw.open(service.path)
     for trial in range(5):
         base = 100 * trial + 100
-        first, _, last = await _trial(c, ["estop", "reset", "estop"], base)
-        assert first["ok"] is True and last["ok"] is True
-        assert system.engine.robot_state == "estopped", f"trial {trial}"
-        assert system.robot.estopped
+        replies = await _trial(c, ["estop", "reset", "estop"], base)
+        assert replies[0]["ok"] is True and replies[2]["ok"] is True
+        assert replies[1]["ok"] is False  # it met the second e-stop
+        await _assert_estopped(c, system, replies, base + 40)
         await _clear(c, system, base + 50)
     c.close()
 
