@@ -64,7 +64,10 @@ class Raw:
         return cls(r, w)
 
     async def line(self) -> dict[str, Any]:
-        data = await asyncio.wait_for(self.reader.readline(), WAIT_S)
+        # asyncio.timeout, not wait_for: on Python 3.11 wait_for can swallow a cancel that
+        # lands as its line arrives, and a cancelled reader (the consumer below) reads on.
+        async with asyncio.timeout(WAIT_S):
+            data = await self.reader.readline()
         assert data, "connection closed"
         return json.loads(data)
 

@@ -125,7 +125,8 @@ class Raw:
         return c
 
     async def line(self, timeout_s: float = WAIT_S) -> dict[str, Any]:
-        data = await asyncio.wait_for(self.reader.readline(), timeout_s)
+        async with asyncio.timeout(timeout_s):  # (wait_for can swallow a cancel on 3.11)
+            data = await self.reader.readline()
         assert data, "connection closed"
         return json.loads(data)
 
