@@ -7,12 +7,16 @@ argument) with one line on stderr, 1 for any other failure, 130 when interrupted
 from __future__ import annotations
 
 import argparse
+import os
+import select
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import import_module
+from typing import Any
 
 from console import lifecycle
-from core.errors import FieldwatchError, InputError
+from core.config import checked_value, setting_value
+from core.errors import ConfigError, FieldwatchError, InputError
 
 # Subcommand modules under console.commands, in the order `--help` lists them.
 COMMANDS = (
@@ -27,6 +31,48 @@ COMMANDS = (
     "ports",
     "export",
 )
+
+
+def _number_or_text(text: str) -> Any:
+    """Command-line text as the value TOML would hold: an integer, a number or a string."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            continue
+    return text
+
+
+def setting(key: str) -> Callable[[str], Any]:
+    """An argparse `type` for an option that sets what the config key `key` sets.
+
+    The value is converted and checked by the config's own check (`core.config.setting_value`),
+    so `--min-white 0` is refused with the words a `min_white = 0` in the file gets:
+    `argument --min-white: 0 is not valid, expected a fraction in (0, 1]`.
+    """
+
+    def parse(text: str) -> Any:
+        try:
+            return setting_value(key, _number_or_text(text))
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = key.rpartition(".")[2]  # argparse names the type in some messages
+    return parse
+
+
+def checked(check: Callable[[Any], str | None], kind: type = float) -> Callable[[str], Any]:
+    """An argparse `type`: a `kind` passing a config check (e.g. `core.config.positive`), for
+    options no config key sets; refused in the config's words, as `setting` does."""
+
+    def parse(text: str) -> Any:
+        try:
+            return checked_value(_number_or_text(text), kind, check)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = kind.__name__
+    return parse
 
 
 class _Parser(argparse.ArgumentParser):
@@ -62,6 +108,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             # Last resort: whatever escaped, no robot of this process is left driving.
             lifecycle.halt_all()
             raise
+    except BrokenPipeError:
+        if not _stdout_gone():
+            raise  # a socket or serial line that closed: a failure, not a reader gone
+        # The reader (`| head`) has gone: stop quietly, as other Unix tools do. Output still
+        # buffered must not fail again at exit, so stdout now goes nowhere.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 0
     except InputError as exc:
         print(f"fieldwatch: error: {exc}", file=sys.stderr)
         return 2
@@ -70,6 +125,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
+
+
+def _stdout_gone() -> bool:
+    """True when stdout is a pipe or socket whose reader has closed it."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return False
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        events = poller.poll(0)
+    except (AttributeError, OSError, ValueError):
+        return False
+    return any(flags & (select.POLLERR | select.POLLHUP) for _, flags in events)
 
 
 if __name__ == "__main__":

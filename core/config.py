@@ -416,6 +416,47 @@ CHECKS: Mapping[str, Check] = {
 }
 """Value checks by `section.key` (sensors: for every entry)."""
 
+positive: Check = _positive
+"""The check of every `> 0` setting, for command-line options no config key sets."""
+
+
+def _section_types() -> dict[str, type]:
+    return {
+        "field": AerialParams,
+        "robot": RobotSpec,
+        "network": NetworkConfig,
+        "sensors": SensorSpec,
+        "alarm": AlarmPolicy,
+        "moisture": MoistureConfig,
+        "dispatch": DispatchConfig,
+        "camera": CameraConfig,
+        "service": ServiceConfig,
+    }
+
+
+def setting_value(key: str, value: Any) -> Any:
+    """`value` converted and checked exactly as the config file's `key` (`section.name`) is.
+
+    For command-line options that set the same thing as a config key, so both accept the
+    same values and say the same about the others: `ConfigError` with the config's words
+    (`0 is not valid, expected a fraction in (0, 1]`), without the key.
+    """
+    section, _, name = key.partition(".")
+    tp = typing.get_type_hints(_section_types()[section])[name]
+    return checked_value(value, tp, CHECKS.get(key))
+
+
+def checked_value(value: Any, tp: Any, check: Check | None) -> Any:
+    """`value` as type `tp` passing `check`, in the config's words (see `setting_value`)."""
+    try:
+        converted = _convert(value, tp, "")
+        problem = check(converted) if check is not None and converted is not None else None
+    except _Bad as exc:
+        raise ConfigError(str(exc).removeprefix(": ")) from None
+    if problem:
+        raise ConfigError(str(_wrong("", value, problem)).removeprefix(": "))
+    return converted
+
 
 def _build(
     cls: type,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -13,8 +12,9 @@ from typing import Any, TextIO
 
 from core.clock import iso_utc, parse_iso
 from core.config import load_config
+from core.errors import InputError
 from core.paths import DB_NAME, data_dir
-from core.store import Store, StoredInspection
+from core.store import Store, StoredInspection, StoreError
 
 KINDS = ("readings", "inspections", "events")
 
@@ -54,7 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "export",
         help="export stored readings, inspections or events",
         description="Write stored history to stdout as CSV (with a header) or one JSON document. "
-        "Reads the database without changing it; a missing database exports nothing.",
+        "Reads the database without changing it. No database in the default data directory "
+        "(nothing stored yet) exports nothing; none in a directory given with --data-dir or "
+        "the config's [storage] data_dir is an error.",
     )
     p.add_argument("what", choices=KINDS, help="which history to export")
     p.add_argument(
@@ -158,29 +160,49 @@ def write_json(out: TextIO, records: Iterable[dict[str, Any]]) -> None:
     out.write("]\n" if first else "\n]\n")
 
 
-def _database(args: argparse.Namespace) -> Path:
+def _database(args: argparse.Namespace) -> tuple[Path, str | None]:
+    """The database file, and where its directory was named (None: the default one)."""
     override: str | Path | None = args.data_dir
+    named = "--data-dir" if override is not None else None
     if override is None and args.config is not None:
         override = load_config(args.config).storage.data_dir
-    return data_dir(override, create=False) / DB_NAME
+        named = f"[storage] data_dir of {args.config}" if override is not None else None
+    return data_dir(override, create=False) / DB_NAME, named
+
+
+def _open(db: Path, named: str | None) -> Store | None:
+    """The database, read-only; None when the default data directory has none yet.
+
+    A directory the user named that holds no database is a mistyped path far more often
+    than an empty history: it is bad input, as an unreadable or foreign file is.
+    """
+    try:
+        present = db.exists()
+    except OSError as exc:  # a directory on the way the user may not enter
+        raise InputError(f"{db}: cannot read the database ({exc.strerror})") from None
+    if not present:
+        if named is None:
+            return None
+        raise InputError(f"{db.parent}: no fieldwatch database here (no {DB_NAME}; check {named})")
+    if not db.is_file():
+        raise InputError(f"{db}: not a database file")
+    try:
+        return Store.open(db, readonly=True)
+    except StoreError as exc:  # cannot be opened: permissions, a broken file system
+        raise InputError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:
     since = None if args.since is None else parse_iso(args.since)
-    db = _database(args)
+    db, named = _database(args)
     out = sys.stdout
-    try:
-        if db.is_file():
-            with Store.open(db, readonly=True) as store:
-                _write(out, args.format, args.what, _records(store, args.what, since))
-        else:
-            _write(out, args.format, args.what, iter(()))
-        out.flush()
-    except BrokenPipeError:
-        # The reader (e.g. `| head`) has gone: stop quietly, as other Unix tools do.
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, out.fileno())
-        return 0
+    store = _open(db, named)
+    if store is None:
+        _write(out, args.format, args.what, iter(()))
+    else:
+        with store:
+            _write(out, args.format, args.what, _records(store, args.what, since))
+    out.flush()
     return 0
 
 

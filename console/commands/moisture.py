@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
+from console.cli import setting
 from console.output import print_json
 from core.calibration import Profile, default_profile, load_profile
 from core.errors import InputError
@@ -33,7 +37,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="also grab one frame from a camera index, device, stream URL, video or image",
     )
     p.add_argument(
-        "--timeout", type=float, default=5.0, metavar="S", help="camera frame timeout, s"
+        "--timeout",
+        type=setting("camera.timeout_s"),
+        default=5.0,
+        metavar="S",
+        help="camera frame timeout, s (default 5)",
     )
     p.add_argument("--json", action="store_true", help="one JSON document on stdout")
     p.set_defaults(run=run)
@@ -43,13 +51,27 @@ def _frames(args: argparse.Namespace) -> list[tuple[str, np.ndarray]]:
     """Every frame to estimate, read before anything is printed (a bad path stops it all)."""
     frames = [(path, read_image(path)) for path in args.images]
     if args.camera is not None:
-        # Imported here: only this option needs a camera driver.
-        from hardware.camera import grab_frame
-
-        frames.append((f"camera:{args.camera}", grab_frame(args.camera, timeout_s=args.timeout)))
+        frames.append((f"camera:{args.camera}", _grab(args.camera, args.timeout)))
     if not frames:
         raise InputError("moisture: give at least one IMAGE or --camera")
     return frames
+
+
+def _grab(source: str, timeout_s: float) -> np.ndarray:
+    """One frame from `--camera`; a camera index this machine has no device for is bad input."""
+    # Imported here: only this option needs a camera driver.
+    from hardware.camera import grab_frame
+
+    text = source.strip()
+    if text.isdigit() and sys.platform.startswith("linux"):
+        # OpenCV opens camera N as /dev/videoN on Linux (V4L2): no device, no camera.
+        device = Path(f"/dev/video{int(text)}")
+        if not device.exists():
+            raise InputError(f"camera {text}: no such camera ({device} does not exist)")
+    # OpenCV's own warnings (`[ WARN:0@...] ... can't open camera by index`) would come
+    # before our one line: its log is silenced; what failed is in the error we raise.
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    return grab_frame(text, timeout_s=timeout_s)
 
 
 def _frame_json(name: str, e: MoistureEstimate) -> dict[str, Any]:

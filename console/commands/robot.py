@@ -10,6 +10,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from console.cli import setting
 from console.output import print_json
 from core.devices import MoveOutcome
 from core.errors import DeviceError, InputError
@@ -42,13 +43,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--protocol",
         choices=("keypad", "position"),
-        help="keypad: stock NEX/e-Yantra firmware (the default without --config); "
-        "position: encoder firmware (docs/robot.md)",
+        help="position: encoder firmware (docs/robot.md), the one for missions and the "
+        "default, as in the config; keypad: the stock NEX/e-Yantra firmware "
+        "(default: [robot] protocol of --config, else position)",
     )
-    p.add_argument("--baud", type=int, help="baud rate (default 9600)")
+    p.add_argument(
+        "--baud",
+        type=setting("robot.baudrate"),
+        help="baud rate (default: [robot] baudrate of --config, else 9600)",
+    )
     p.add_argument("--config", help="fieldwatch TOML config: [robot] port and description")
-    p.add_argument("--speed", type=float, metavar="MM_S", help="calibrated forward speed")
-    p.add_argument("--spin", type=float, metavar="DEG_S", help="calibrated spin rate")
+    p.add_argument(
+        "--speed",
+        type=setting("robot.speed_mm_s"),
+        metavar="MM_S",
+        help="calibrated forward speed",
+    )
+    p.add_argument(
+        "--spin", type=setting("robot.spin_deg_s"), metavar="DEG_S", help="calibrated spin rate"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(run=run)
 
@@ -74,7 +87,7 @@ def _amount(args: argparse.Namespace) -> float | None:
 
 def _spec(args: argparse.Namespace) -> tuple[str | None, RobotSpec]:
     port: str | None = args.port
-    spec = RobotSpec(protocol="keypad")
+    spec = RobotSpec()  # the position protocol, as a config without `protocol` says
     if args.config:
         from core.config import load_config
 
@@ -88,8 +101,6 @@ def _spec(args: argparse.Namespace) -> tuple[str | None, RobotSpec]:
         changes["baudrate"] = args.baud
     for name, value in (("speed_mm_s", args.speed), ("spin_deg_s", args.spin)):
         if value is not None:
-            if not (math.isfinite(value) and value > 0):
-                raise InputError(f"--{name.split('_')[0]}: must be a positive number")
             changes[name] = value
     return port, dataclasses.replace(spec, **changes)
 
@@ -204,7 +215,11 @@ def _describe(result: dict[str, Any]) -> str:
         return f"{where}: battery {result['battery_v']:.2f} V"
     if action in ("stop", "buzz"):
         return f"{where}: {action} acknowledged"
-    unit = "deg" if result["command"]["op"] == "rotate" else "mm"
-    asked = result["command"].get("mm", result["command"].get("deg"))
+    if result["command"]["op"] == "rotate":
+        # As asked: `turn -45` is a turn of -45 degrees (to the right), not of 45.
+        unit, asked = "deg", result["command"]["deg"]
+    else:
+        # `back 60` is sent as forward -60: the distance asked is 60.
+        unit, asked = "mm", abs(result["command"]["mm"])
     state = "completed" if result["completed"] else f"stopped early ({result['reason']})"
-    return f"{where}: {action} {abs(asked):g} {unit}: did {result['done']:+.1f} {unit}, {state}"
+    return f"{where}: {action} {asked:g} {unit}: did {result['done']:+.1f} {unit}, {state}"

@@ -10,8 +10,10 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from console.cli import checked, setting
 from console.output import print_json
 from core.clock import iso_utc
+from core.config import positive
 from core.errors import InputError
 from core.sensors import SensorSample, SensorSpec, convert, find_spec
 from hardware.sensor_feed import MODES, FeedStats, XBeeSensorFeed
@@ -25,7 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="live decoded sensor readings from an XBee coordinator",
         description="Decode what the coordinator XBee receives and print one line per reading, "
         "with drop counts. With --config, readings are matched to their subfield and converted "
-        "to VWC %%. Runs until interrupted or --count readings.",
+        "to VWC %. Runs until interrupted or --count readings.",
     )
     p.add_argument(
         "--port",
@@ -33,12 +35,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "default: [network] port of --config",
     )
     p.add_argument("--mode", choices=MODES, help="coordinator's mode: AP=1, AP=2 or transparent")
-    p.add_argument("--baud", type=int, help="baud rate (default 9600, or [network] baudrate)")
+    p.add_argument(
+        "--baud",
+        type=setting("network.baudrate"),
+        help="baud rate (default 9600, or [network] baudrate)",
+    )
     p.add_argument("--config", help="fieldwatch TOML config: sensors, ADC and curves")
     p.add_argument("--count", type=_positive_int, help="stop after N readings")
     p.add_argument(
         "--idle-timeout",
-        type=float,
+        type=checked(positive),
         metavar="S",
         help="stop with status 1 when no reading comes for S seconds",
     )

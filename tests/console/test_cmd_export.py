@@ -7,9 +7,11 @@ import hashlib
 import io
 import json
 import os
+import shutil
 import sqlite3
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -199,14 +201,74 @@ def test_events_csv_and_json(data: Path) -> None:
 
 
 @pytest.mark.parametrize("what", ["readings", "inspections", "events"])
-def test_missing_database_exports_nothing_and_creates_nothing(tmp_path: Path, what: str) -> None:
+def test_a_named_directory_without_a_database_is_one_line_status_2(
+    tmp_path: Path, what: str
+) -> None:
+    # A mistyped --data-dir is not an empty history: it says so, and creates nothing.
     d = tmp_path / "never"
-    out = run_cli(what, "--data-dir", str(d))
-    assert out.returncode == 0, out.stderr
-    assert len(out.stdout.splitlines()) == 1 and out.stdout.startswith(("time,", "id,"))
-    out = run_cli(what, "--format", "json", "--data-dir", str(d))
-    assert out.returncode == 0 and json.loads(out.stdout) == []
+    for fmt in ("csv", "json"):
+        out = run_cli(what, "--format", fmt, "--data-dir", str(d))
+        assert out.returncode == 2, out.stdout
+        assert out.stdout == ""
+        lines = out.stderr.splitlines()
+        assert len(lines) == 1, out.stderr
+        assert f"{d}: no fieldwatch database here" in lines[0] and "--data-dir" in lines[0]
     assert not d.exists()
+    d.mkdir()  # an existing directory that holds no database is the same mistake
+    out = run_cli(what, "--data-dir", str(d))
+    assert out.returncode == 2 and "no fieldwatch database here" in out.stderr
+    assert list(d.iterdir()) == []
+
+
+def test_a_config_whose_data_dir_holds_no_database_names_it(tmp_path: Path) -> None:
+    repo = Path(__file__).resolve().parents[2]
+    text = (repo / "fieldwatch.example.toml").read_text(encoding="utf-8")
+    text = text.replace('# data_dir = "/var/lib/fieldwatch"', 'data_dir = "nothing-here"')
+    cfg = tmp_path / "fw.toml"
+    cfg.write_text(text, encoding="utf-8")
+    out = run_cli("readings", "--config", str(cfg))
+    assert out.returncode == 2 and out.stdout == ""
+    assert "no fieldwatch database here" in out.stderr and "[storage] data_dir" in out.stderr
+    assert str(cfg) in out.stderr and len(out.stderr.splitlines()) == 1
+
+
+NOBODY = 65534
+AS_NOBODY = f"""
+import locale, os, sys
+from console.cli import build_parser, main
+build_parser()
+os.setgid({NOBODY})
+os.setuid({NOBODY})
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_database_the_user_may_not_read_is_one_line_status_2(data: Path) -> None:
+    shared = Path(tempfile.mkdtemp(prefix="fieldwatch-export-"))
+    try:
+        shared.chmod(0o755)
+        db = shared / DB_NAME
+        shutil.copyfile(data / DB_NAME, db)
+        db.chmod(0o600 if os.geteuid() == 0 else 0o000)
+        args = ["export", "readings", "--data-dir", str(shared)]
+        if os.geteuid() == 0:  # root reads anything: run it as another user
+            command = [sys.executable, "-c", AS_NOBODY, *args]
+        else:
+            command = [sys.executable, "-m", "console", *args]
+        out = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    finally:
+        shutil.rmtree(shared, ignore_errors=True)
+    assert out.returncode == 2, out.stderr
+    assert out.stdout == ""
+    lines = out.stderr.splitlines()
+    assert len(lines) == 1 and f"{db}: cannot open the database" in lines[0], out.stderr
+
+
+def test_a_database_path_that_is_a_directory_is_one_line_status_2(tmp_path: Path) -> None:
+    (tmp_path / DB_NAME).mkdir()
+    out = run_cli("readings", "--data-dir", str(tmp_path))
+    assert out.returncode == 2 and out.stdout == ""
+    assert len(out.stderr.splitlines()) == 1 and "not a database file" in out.stderr
 
 
 def test_default_data_dir_comes_from_xdg_and_is_not_created(tmp_path: Path) -> None:

@@ -133,10 +133,32 @@ def test_no_image_and_no_camera_and_missing_camera(tmp_path: Path) -> None:
     _one_line_error(run_cli("moisture", "--camera", str(tmp_path / "nocam")), "nocam")
 
 
-def test_camera_that_gives_no_frame_is_a_device_fault() -> None:
-    out = run_cli("moisture", "--camera", "99", "--timeout", "0.5", "--json")
-    assert out.returncode == 1
+def _absent_camera_index() -> int:
+    return next(n for n in range(7, 64) if not Path(f"/dev/video{n}").exists())
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="V4L2 device names")
+def test_a_camera_index_with_no_device_is_one_line_and_status_2() -> None:
+    n = _absent_camera_index()
+    out = run_cli("moisture", "--camera", str(n), "--json")
+    # One line of ours: no OpenCV `[ WARN:0@...]` lines before it.
+    _one_line_error(out, f"camera {n}", "no such camera", f"/dev/video{n}")
     assert out.stdout == ""
-    assert "Traceback" not in out.stderr
-    # OpenCV may log its own warnings first; fieldwatch's own message is the last line.
-    assert out.stderr.strip().splitlines()[-1].startswith("fieldwatch: camera 99")
+
+
+@pytest.mark.parametrize(
+    ("timeout", "expected"),
+    [
+        ("-1", "a number greater than 0"),
+        ("0", "a number greater than 0"),
+        ("nan", "a number"),
+        ("soon", "a number"),
+    ],
+)
+def test_timeout_is_checked_as_the_configs_camera_timeout_is(
+    photos: dict, timeout: str, expected: str
+) -> None:
+    out = run_cli("moisture", str(photos["mid"][1]), "--timeout", timeout)
+    # The words `[camera] timeout_s = -1` gets in a config file.
+    _one_line_error(out, "argument --timeout: ", timeout, f" is not valid, expected {expected} (")
+    assert out.stdout == ""

@@ -59,7 +59,14 @@ def test_back_and_turn(twin, capsys):
     assert twin.true_pose.heading_deg == pytest.approx(-30.0, abs=8.0)
     lines = capsys.readouterr().out.splitlines()
     assert "back 40 mm" in lines[0] and "completed" in lines[0]
-    assert "turn 30 deg" in lines[1] and "did -" in lines[1]
+    # The turn as asked, signed: -30 is to the right, and it is what was done.
+    assert ": turn -30 deg: did -" in lines[1] and "turn 30 deg" not in lines[1]
+
+
+def test_turn_right_on_the_simulated_robot_reads_as_asked(capsys):
+    assert main(["robot", "--port", "sim", "turn", "-45"]) == 0
+    line = capsys.readouterr().out.strip()
+    assert ": turn -45 deg: did -4" in line and line.endswith("completed"), line
 
 
 def test_stop_and_buzz(twin, capsys):
@@ -165,3 +172,32 @@ def test_simulated_robot(capsys):
     assert main(["robot", "turn", "90", "--port", "sim", "--protocol", "position", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["done"] == pytest.approx(22 * 4.09, abs=0.05)  # whole encoder pulses
+
+
+def test_the_protocol_defaults_to_position_as_in_the_config(tmp_path, capsys):
+    # Without --protocol and without --config: the protocol a config without `protocol` gets.
+    assert main(["robot", "--port", "sim", "ping", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["protocol"] == RobotSpec().protocol == "position"
+    with pytest.raises(SystemExit):
+        main(["robot", "--help"])
+    assert "default: [robot] protocol of --config, else position" in " ".join(
+        capsys.readouterr().out.split()
+    )
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "expected"),
+    [
+        ("--baud", "7", "a baud rate: one of 1200, 2400, 4800, 9600"),
+        ("--baud", "9600.5", "an integer"),
+        ("--speed", "0", "a number greater than 0"),
+        ("--spin", "-90", "a number greater than 0"),
+    ],
+)
+def test_options_are_checked_as_the_configs_robot_keys_are(option, value, expected, capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["robot", "--port", "sim", option, value, "ping"])
+    assert done.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert f"argument {option}: {value} is not valid, expected {expected}" in err
