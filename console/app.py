@@ -19,22 +19,30 @@ from typing import Any, ClassVar
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal, Vertical
+from textual.events import Resize
+from textual.geometry import Size
 from textual.screen import Screen
-from textual.widgets import Footer, Static
+from textual.widgets import Footer
 from textual.worker import Worker
 
 from console.client import EngineClient, Message
 from console.screens.confirm import ConfirmScreen
 from console.screens.history import HistoryScreen
+from console.screens.too_small import TooSmallScreen, too_small
 from console.widgets.event_log import EventLog
 from console.widgets.field_map import FieldMapPanel
 from console.widgets.model import MOVING_STATES, ConsoleState, Inspection
 from console.widgets.robot import RobotPanel
-from console.widgets.sensors import SensorsTable, header_line
-from console.widgets.status import StatusLine
+from console.widgets.sensors import SensorsHeader, SensorsTable
+from console.widgets.status import StatusLine, clock_text
 
 ClientFactory = Callable[[], EngineClient]
 STOPPED_STATES = frozenset({"estopped", "fault"})
+WIDE = 120
+"""From this width on, the map and the side panels share the room 3 : 2."""
+PALETTE_KEY_WIDTH = 88
+"""From this width on, the footer has room for `^p Cmds` after every key (Ctrl+P works
+at any width)."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +69,7 @@ PALETTE = (
     ("inspect", "Inspect selected subfield", "Send the robot to the subfield under the cursor"),
     ("inspect_dry", "Inspect all dry subfields", "One trip over every subfield reading dry"),
     ("abort", "Abort mission", "Stop the robot and abort its mission (asks first)"),
+    ("dock", "Return to dock", "Drive the robot back to its dock (asks first)"),
     ("estop", "E-STOP", "Emergency stop: the robot stops now and stays stopped until reset"),
     ("reset", "Reset after e-stop", "Allow the robot to move again (asks first)"),
     ("toggle_auto", "Toggle auto-dispatch", "Send the robot automatically when a sensor reads dry"),
@@ -93,13 +102,15 @@ class FieldwatchApp(App[int]):
         Binding("i", "inspect", "Inspect"),
         Binding("d", "inspect_dry", "Dry"),
         Binding("a", "abort", "Abort"),
+        Binding("b", "dock", "Dock"),
         Binding("space", "estop", "E-STOP", priority=True, key_display="SPC"),
         Binding("r", "reset", "Reset"),
         Binding("t", "toggle_auto", "Auto"),
         Binding("m", "refresh_map", "Map"),
         Binding("h", "history", "History"),
         Binding("q", "quit", "Quit"),
-        Binding("ctrl+p", "command_palette", "Cmds"),
+        # In the footer's own slot on the right, when there is room for it.
+        Binding("ctrl+p", "command_palette", "Cmds", show=False),
     ]
 
     def __init__(
@@ -128,14 +139,18 @@ class FieldwatchApp(App[int]):
         self._quitting = False
         self._next_id = 0
         self._bindings_key: Any = None
-        self._ages_at = 0.0
+        self._status_key: Any = None
+        self._shown_now: float | None = None
         self._clock_first: tuple[float, float] | None = None
         self._clock_last: tuple[float, float] | None = None
         """(engine time, wall time) of the first and latest message of this connection."""
         self._dashboard: Screen[Any] | None = None
+        self._size_seen = Size(0, 0)
         self._status = StatusLine(id="status")
         self._sensors_box = Vertical(id="sensors-box")
         self._table = SensorsTable(id="sensors")
+        self._header = SensorsHeader(self._table, id="sensors-header")
+        self._footer = Footer(compact=True, show_command_palette=False)
         self._map = FieldMapPanel(id="map")
         self._robot = RobotPanel(id="robot")
         self._event_log = EventLog(id="log")
@@ -149,14 +164,14 @@ class FieldwatchApp(App[int]):
     def compose(self) -> ComposeResult:
         yield self._status
         with self._sensors_box:
-            yield Static(header_line(), id="sensors-header", markup=False)
+            yield self._header
             yield self._table
         with Horizontal(id="lower"):
             yield self._map
             with Vertical(id="side"):
                 yield self._robot
                 yield self._event_log
-        yield Footer(compact=True, show_command_palette=False)
+        yield self._footer
 
     def on_mount(self) -> None:
         self._dashboard = self.screen
@@ -174,16 +189,45 @@ class FieldwatchApp(App[int]):
         else:
             self._engine_ready.set()
         self.run_worker(self._connection_loop(), name="connection", group="connection")
+        self._fit(self.size)
         self._drain()
 
-    def on_resize(self) -> None:
-        self.set_class(self.size.width >= 120, "wide")
-        self._fit_table()
+    def on_resize(self, event: Resize) -> None:
+        # `self.size` is still the old size here: the app takes the new one after its
+        # handlers ran. Everything that depends on the size is laid out from the event's.
+        self._fit(event.size)
 
-    def _fit_table(self) -> None:
+    def _fit(self, size: Size) -> None:
+        """Lay the dashboard out for a terminal of `size`, as a fresh start at it would."""
+        self._size_seen = size
+        self.set_class(size.width >= WIDE, "wide")
+        self._fit_table(size)
+        palette = size.width >= PALETTE_KEY_WIDTH
+        if self._footer.show_command_palette != palette:
+            self._footer.show_command_palette = palette
+            if self._footer.is_mounted:
+                self._footer.refresh(recompose=True)
+        self._check_size(size)
+
+    def _fit_table(self, size: Size | None = None) -> None:
         # Every row when they fit in 40% of the screen, else that much (the table scrolls).
+        height = (size or self._size_seen).height
         rows = max(1, self._table.row_count)
-        self._table.styles.height = min(rows, max(3, int(self.size.height * 0.4)))
+        self._table.styles.height = min(rows, max(3, int(height * 0.4)))
+
+    def _check_size(self, size: Size) -> None:
+        """Below the smallest size, a one-line notice covers every screen."""
+        if self._dashboard is None:
+            return
+        notice = next((s for s in self.screen_stack if isinstance(s, TooSmallScreen)), None)
+        if too_small(size):
+            if notice is None:
+                self.push_screen(TooSmallScreen(size))
+            else:
+                notice.show(size)
+        elif notice is not None and self.screen is notice:
+            self.pop_screen()
+        # (With the command palette open over the notice, it goes when the palette closes.)
 
     # -- engine and connection ---------------------------------------------------------
 
@@ -296,23 +340,21 @@ class FieldwatchApp(App[int]):
             else:
                 state.apply(m)
         self.applied += n
-        now = monotonic()
-        self._run_clock(now)
+        self._run_clock(monotonic())
         dirty, rows, logs, rebuilt = state.take_changes()
         if n:
             self.ticks += 1
         table = self._table
+        # What is drawn depends on the state and the engine time alone, never on how the
+        # messages were batched: ages and trends follow every move of the clock shown
+        # (the table redraws only the rows whose text changes).
+        now_s = state.display_now
         if rebuilt:
             table.rebuild(state)
             self._fit_table()
-        elif rows:
+        elif rows or now_s != self._shown_now:
             table.update_rows(state, rows)
-        second = now - self._ages_at >= 1.0
-        if second and (n or state.clock_s is not None):
-            # Ages move with engine time even for silent sensors; once a second is plenty.
-            self._ages_at = now
-            self._status_dirty = True
-            table.refresh_ages(state)
+        self._shown_now = now_s
         if "sensors" in dirty or rows or rebuilt:
             dry = len(state.dry_subfields())
             self._sensors_box.border_title = f"Sensors ({len(state.subfields)})" + (
@@ -324,9 +366,12 @@ class FieldwatchApp(App[int]):
             self._robot.show(state)
         if logs:
             self._event_log.add(logs)
-        if n or self._status_dirty:
+        status = (self.connected, clock_text(now_s), self._attempt)
+        if self._status_dirty or status != self._status_key:
             self._status_dirty = False
-            self._status.show(self.connected, self.options.target, state.display_now, self._attempt)
+            self._status_key = status
+            self._status.show(self.connected, self.options.target, now_s, self._attempt)
+        self._check_size(self.size)
         self._refresh_bindings_if_changed()
 
     def _run_clock(self, wall: float) -> None:
@@ -376,6 +421,10 @@ class FieldwatchApp(App[int]):
             return True if live and robot in STOPPED_STATES else None
         if action == "toggle_auto":
             return True if live and state.auto_dispatch is not None else None
+        if action == "dock":
+            # The engine refuses it mid-mission: a trip returns to the dock when it ends.
+            busy = state.mission is not None or robot in MOVING_STATES
+            return True if live and robot not in STOPPED_STATES and not busy else None
         if action == "refresh_map":
             # The engine refuses it mid-mission: a trip plans on the map it started with.
             busy = state.mission is not None or robot in MOVING_STATES
@@ -420,6 +469,17 @@ class FieldwatchApp(App[int]):
     def _abort_answered(self, yes: bool | None) -> None:
         if yes:
             self._send_later({"cmd": "abort"}, "abort requested")
+
+    def action_dock(self) -> None:
+        question = ConfirmScreen(
+            "Send the robot back to the dock?",
+            "It drives there from where it is now; Space stops it on the way.",
+        )
+        self.push_screen(question, self._dock_answered)
+
+    def _dock_answered(self, yes: bool | None) -> None:
+        if yes:
+            self._send_later({"cmd": "dock"}, "return to dock requested")
 
     def action_estop(self) -> None:
         # Straight out, no question: the reply (or its absence) is reported when it comes.

@@ -31,7 +31,7 @@ START = parse_iso("2026-06-01T06:00:00Z")
 SHOTS = ("dashboard-idle", "dashboard-inspecting", "dashboard-verdict", "history")
 
 
-class _VirtualClock(ManualClock):
+class VirtualClock(ManualClock):
     """Virtual time that the world can read as a clock running at speed 1."""
 
     speed = 1.0
@@ -126,14 +126,17 @@ def build(clock: ManualClock) -> tuple[SimWorld, Engine]:
     return world, engine
 
 
-async def take(out: Path, upto: int = len(SHOTS)) -> list[Path]:
-    """Write the first `upto` SHOTS into `out` as `<name>.svg`; returns their paths."""
+async def take(out: Path, upto: int = len(SHOTS), tick_s: float = 0.05) -> list[Path]:
+    """Write the first `upto` SHOTS into `out` as `<name>.svg`; returns their paths.
+
+    `tick_s` is the console's redraw period: how the engine's messages are batched, which
+    must not change a byte of the files (a test takes them with two)."""
     out.mkdir(parents=True, exist_ok=True)
-    clock = _VirtualClock(START, auto=False)
+    clock = VirtualClock(START, auto=False)
     _, engine = build(clock)
     app = FieldwatchApp(
         lambda: InProcessClient(engine),
-        ConsoleOptions(target="simulated field (in-process)", tick_s=0.05, live_clock=False),
+        ConsoleOptions(target="simulated field (in-process)", tick_s=tick_s, live_clock=False),
         engine=engine,
     )
     written: list[Path] = []

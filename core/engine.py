@@ -88,6 +88,7 @@ class _Sub:
     id: str
     tracker: AlarmTracker
     node: str | None = None
+    name: str | None = None
     sensor_v: float | None = None
     history: deque[tuple[float, float]] = field(default_factory=deque)
     cooldown_until: float | None = None
@@ -159,6 +160,7 @@ class Engine:
         for spec in self._specs:
             self._subs[spec.subfield].tracker = AlarmTracker.for_spec(settings.alarm, spec)
             self._subs[spec.subfield].node = spec.node
+            self._subs[spec.subfield].name = getattr(spec, "name", None)
         self._unmapped = {s.subfield for s in self._specs} - known
         self._auto = settings.auto_dispatch
         self._links: dict[str, str] = {"sensors": "unknown", "robot": "unknown"}
@@ -318,6 +320,7 @@ class Engine:
                     if last is None
                     else LastInspection(last.verdict, last.mean_vwc_pct, last.time_s),
                     node=sub.node,
+                    name=sub.name,
                     queued=sub.id in queued,
                 )
             )

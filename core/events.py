@@ -284,6 +284,8 @@ class SubfieldView:
     last_inspection: LastInspection | None = None
     node: str | None = None
     queued: bool = False
+    name: str | None = None
+    """The subfield's name from its sensor's spec (`north bed`), if it has one."""
 
 
 @dataclass(frozen=True)
@@ -365,6 +367,7 @@ def snapshot_message(state: EngineState) -> Message:
                     "time": iso_utc(last.time_s),
                 },
                 "node": s.node,
+                "name": s.name,
                 "queued": s.queued,
             }
         )

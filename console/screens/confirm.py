@@ -8,7 +8,7 @@ from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Vertical
 from textual.screen import ModalScreen
-from textual.widgets import Static
+from textual.widgets import Footer, Static
 
 
 class ConfirmScreen(ModalScreen[bool]):
@@ -29,7 +29,9 @@ class ConfirmScreen(ModalScreen[bool]):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("y", "answer(True)", "Yes"),
         Binding("n", "answer(False)", "No"),
-        Binding("escape", "answer(False)", "Cancel", show=False),
+        Binding("escape", "answer(False)", "Cancel"),
+        # Only so the footer lists it: the app's priority binding takes Space first.
+        Binding("space", "app.estop", "E-STOP", key_display="SPC"),
     ]
 
     def __init__(self, question: str, detail: str = "") -> None:
@@ -44,6 +46,8 @@ class ConfirmScreen(ModalScreen[bool]):
             if self.detail:
                 yield Static(self.detail, id="detail", markup=False)
             yield Static("y = yes    n / Esc = no", id="keys", markup=False)
+        # The dialog's own keys, not the dashboard's underneath.
+        yield Footer(compact=True, show_command_palette=False)
 
     def action_answer(self, yes: bool) -> None:
         self.dismiss(yes)

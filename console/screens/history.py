@@ -95,7 +95,7 @@ class HistoryScreen(Screen[None]):
             table.add_column(label, key=key, width=width)
         yield table
         yield Static("loading…", id="detail", markup=False)
-        yield Footer(compact=True, show_command_palette=False)
+        yield Footer(compact=True)
 
     def on_mount(self) -> None:
         self.action_reload()

@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
-import io
+import re
 from dataclasses import dataclass
 from typing import Any
 
-from rich.console import Console, Group
+from rich.console import Group
 from rich.text import Span, Text
 from textual.events import Resize
 from textual.widgets import Static
 
 from console.maprender import STATE_STYLES, render_map
 from console.widgets.model import ConsoleState
+from console.widgets.wrap import GLUE, glue_units, join_lines, wrap
 from core.grid import FieldMap, field_map_from_dict
 from core.planner import trace
 
@@ -91,7 +92,8 @@ def _render(
     n = len(grid.plain.split("\n"))
     if layout.legend == "summary":
         states = args.get("states") or {}
-        legend = state_summary({sub.id: states.get(sub.id, "unknown") for sub in fmap.subfields})
+        summary = state_summary({sub.id: states.get(sub.id, "unknown") for sub in fmap.subfields})
+        legend = _glue(summary, _COUNT)
     else:
         full = render_map(fmap, max_size=size, legend=True, **args)
         lines = full.split("\n", allow_blank=True)[n:]
@@ -99,8 +101,18 @@ def _render(
             lines = lines[1:]
         legend = Text("\n").join(lines)
         legend.rstrip()
-    legend.no_wrap = False
-    return (widen(grid) if layout.wide else grid), legend, n
+        legend = _glue(legend, _IN_ENTRY)
+    return (widen(grid) if layout.wide else grid), join_lines(wrap(legend, cols)), n
+
+
+_IN_ENTRY = re.compile(r"(?<=[^ ]) (?=[^ ])")
+"""A single space: inside a legend entry (`1 S1 ok`, `(1 char = 2x2 cells of 50 mm)`);
+entries are two spaces apart, and only there may a line of the legend break."""
+_COUNT = re.compile(r"(?<=\d) (?=ok\b)")
+
+
+def _glue(text: Text, spaces: re.Pattern[str]) -> Text:
+    return glue_units(Text(spaces.sub(GLUE, text.plain), spans=list(text.spans), end=""))
 
 
 def plan_layout(fmap: FieldMap, cols: int, rows: int, **args: Any) -> MapLayout:
@@ -111,7 +123,6 @@ def plan_layout(fmap: FieldMap, cols: int, rows: int, **args: Any) -> MapLayout:
     only when it gives the grid more rows (the subfield states are always there, at
     least as a summary).
     """
-    console = Console(width=cols, file=io.StringIO())
     best: tuple[int, MapLayout] | None = None
     for legend_kind in LEGENDS:
         grid_rows = rows
@@ -119,7 +130,7 @@ def plan_layout(fmap: FieldMap, cols: int, rows: int, **args: Any) -> MapLayout:
             wide = _factor(fmap.shape, cols // 2, grid_rows) == _factor(fmap.shape, cols, grid_rows)
             layout = MapLayout(grid_rows, wide, legend_kind)
             _, legend, n = _render(fmap, cols, layout, args)
-            height = n + len(legend.wrap(console, cols))
+            height = n + len(legend.plain.split("\n"))
             if height <= rows or grid_rows <= MIN_GRID_ROWS:
                 break
             grid_rows = max(MIN_GRID_ROWS, grid_rows - (height - rows))

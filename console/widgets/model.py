@@ -77,6 +77,11 @@ def format_command(command: Any) -> str | None:
     return str(op) if op else None
 
 
+def mission_names(subfields: tuple[str, ...], sep: str = ", ") -> str:
+    """The subfields a mission visits, or `to dock` for a trip back to the dock."""
+    return sep.join(subfields) or "to dock"
+
+
 @dataclass(frozen=True)
 class ViewpointValue:
     """The moisture seen from one viewpoint of an inspection."""
@@ -128,6 +133,8 @@ class SubfieldView:
     """One subfield's live record (mutable: it changes with every reading)."""
 
     id: str
+    name: str | None = None
+    """What the operator calls it (`north bed`), when the engine's sensor spec names it."""
     vwc_pct: float | None = None
     """The current value, None when stale, faulty or unknown: never a stale value."""
     sensor_v: float | None = None
@@ -289,6 +296,8 @@ class ConsoleState:
             if not isinstance(s, dict) or "id" not in s:
                 continue
             view = SubfieldView(id=str(s["id"]))
+            name = s.get("name")
+            view.name = (name.strip() or None) if isinstance(name, str) else None
             view.state = str(s.get("state") or "unknown")
             view.vwc_pct = _num(s.get("vwc_pct")) if view.state in ("ok", "dry") else None
             view.sensor_v = _num(s.get("sensor_v")) if view.state in ("ok", "dry") else None
@@ -431,7 +440,7 @@ class ConsoleState:
             reason=m.get("reason") or old.reason,
         )
         self.missions[mid] = mission
-        names = ", ".join(subfields) or "?"
+        names = mission_names(subfields)
         if state in ("started", "leg"):
             self.current_mission = mid
         elif state in ENDED_MISSION_STATES and self.current_mission == mid:

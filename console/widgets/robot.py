@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rich.text import Text
+from textual.events import Resize
 from textual.widgets import Static
 
-from console.widgets.model import ConsoleState
+from console.widgets.model import ConsoleState, mission_names
+from console.widgets.wrap import GLUE, glue, join_lines, unglue, wrap
 
 ROBOT_STYLE = {
     "idle": "green",
@@ -19,66 +23,120 @@ ROBOT_LABEL = {"estopped": "E-STOPPED", "fault": "FAULT"}
 LOW_BATTERY_V = 10.5
 
 
-def robot_text(state: ConsoleState) -> Text:
-    """What the robot panel shows, as plain lines (pure: testable without an app)."""
+LABEL = 9
+"""Width of the labels (`State    `): continuation lines start under the values."""
+
+
+def _chunk(text: str, style: str = "") -> Text:
+    # One unit that is never broken across lines (`battery 11.8 V`, `rotate +124°`).
+    return Text(glue(text), style=style)
+
+
+def robot_lines(state: ConsoleState) -> list[Text]:
+    """The panel's lines, unwrapped: between units plain spaces (where a line may break),
+    within a unit GLUE (where it may not). Pure."""
     robot = state.robot
-    out = Text()
-    out.append("State    ")
+    lines = []
+    out = Text("State    ")
     out.append(
         f" {ROBOT_LABEL.get(robot.state, robot.state)} ", style=ROBOT_STYLE.get(robot.state, "")
     )
     if robot.battery_v is not None:
         low = robot.battery_v < LOW_BATTERY_V
-        out.append("   battery ")
-        out.append(f"{robot.battery_v:.1f} V", style="bold red" if low else "")
-    out.append("\nPose     ")
+        out.append("   ")
+        out.append_text(
+            _chunk("battery ") + _chunk(f"{robot.battery_v:.1f} V", "bold red" if low else "")
+        )
+    lines.append(out)
+    out = Text("Pose     ")
     if robot.pose is not None:
         p = robot.pose
-        out.append(f"{p.x_mm:.0f},{p.y_mm:.0f} mm  {p.heading_deg:.0f}°")
+        out.append_text(_chunk(f"{p.x_mm:.0f},{p.y_mm:.0f} mm"))
+        out.append("  ")
+        out.append_text(_chunk(f"{p.heading_deg:.0f}°"))
     else:
         out.append("unknown", style="dim")
     if robot.cell is not None:
-        out.append(f"  cell {robot.cell[0]},{robot.cell[1]}", style="dim")
-    out.append("\nMission  ")
+        out.append("  ")
+        out.append_text(_chunk(f"cell {robot.cell[0]},{robot.cell[1]}", "dim"))
+    lines.append(out)
+    out = Text("Mission  ")
     mission = state.mission
     if mission is None:
         out.append("none", style="dim")
     else:
-        out.append(f"#{mission.id} {', '.join(mission.subfields)}")
+        # `#2 S2, S4`: a long list may break after a comma, never after the number.
+        out.append(
+            f"#{mission.id}{GLUE}{glue(mission_names(mission.subfields)).replace(',' + GLUE, ', ')}"
+        )
         if mission.legs:
-            out.append(f"  leg {mission.leg or 0} of {mission.legs}", style="bold")
+            out.append("  ")
+            out.append_text(_chunk(f"leg {mission.leg or 0} of {mission.legs}", "bold"))
         if mission.command:
-            out.append(f"  {mission.command}")
+            out.append("  ")
+            out.append_text(_chunk(mission.command))
+    lines.append(out)
     queued = state.queued()
     if queued:
-        names = "; ".join(f"#{m.id} {','.join(m.subfields)}" for m in queued[:4])
-        more = f" +{len(queued) - 4}" if len(queued) > 4 else ""
-        out.append(f"\nQueued   {names}{more}")
-    out.append("\nLinks    ")
+        names = [_chunk(f"#{m.id} {mission_names(m.subfields, ',')}") for m in queued[:4]]
+        if len(queued) > 4:
+            names.append(_chunk(f"+{len(queued) - 4}"))
+        lines.append(Text("Queued   ") + Text("; ").join(names))
+    out = Text("Links    ")
     if not state.links:
         out.append("unknown", style="dim")
     for i, (name, link) in enumerate(sorted(state.links.items())):
         if i:
             out.append("  ")
-        out.append(f"{name} ")
-        out.append(link, style="green" if link == "up" else "bold red")
-    out.append("  auto ")
+        out.append_text(_chunk(f"{name} ") + _chunk(link, "green" if link == "up" else "bold red"))
+    out.append("  ")
+    auto = _chunk("auto ")
     if state.auto_dispatch is None:
-        out.append("?", style="dim")
+        auto.append("?", style="dim")
     else:
-        out.append(
+        auto.append(
             "on" if state.auto_dispatch else "off",
             style="bold" if state.auto_dispatch else "yellow",
         )
-    return out
+    out.append_text(auto)
+    lines.append(out)
+    return lines
+
+
+def robot_text(state: ConsoleState, width: int | None = None) -> Text:
+    """What the robot panel shows (pure: testable without an app): its lines wrapped to
+    `width` (None: not wrapped), a value never apart from its unit."""
+    lines = robot_lines(state)
+    if width is None:
+        return join_lines(unglue(line) for line in lines)
+    return join_lines(row for line in lines for row in wrap(line, width, LABEL))
 
 
 class RobotPanel(Static):
-    """Shows `robot_text` of the console state."""
+    """Shows `robot_text` of the console state, wrapped to the panel's width."""
 
     DEFAULT_CSS = """
     RobotPanel { height: auto; }
     """
 
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._state: ConsoleState | None = None
+        self._shown: tuple[int, str] | None = None
+
     def show(self, state: ConsoleState) -> None:
-        self.update(robot_text(state))
+        self._state = state
+        self._draw()
+
+    def _draw(self) -> None:
+        if self._state is None:
+            return
+        width = self.content_size.width
+        text = robot_text(self._state, width or None)
+        key = (width, text.markup)
+        if key != self._shown:
+            self._shown = key
+            self.update(text)
+
+    def on_resize(self, event: Resize) -> None:
+        self._draw()

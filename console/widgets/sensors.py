@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from functools import lru_cache
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
-from rich.cells import set_cell_size
+from rich.cells import cell_len, set_cell_size
 from rich.segment import Segment
 from rich.style import Style
+from rich.text import Text
 from textual.binding import Binding, BindingType
 from textual.geometry import Region, Size
 from textual.scroll_view import ScrollView
 from textual.strip import Strip
+from textual.widget import Widget
 
 from console.widgets.model import (
     HISTORY_STEP_S,
@@ -43,6 +46,8 @@ COLUMNS = (
     ("insp", "Inspection", 18),
 )
 TREND_WIDTH = 10
+ID_WIDTH = COLUMNS[0][2]
+"""The first column's width with no names to show."""
 
 
 def format_age(age_s: float | None) -> str:
@@ -108,46 +113,83 @@ def format_inspection(result: Inspection | None) -> Cell:
     return (f"{result.verdict}{value}", VERDICT_STYLE.get(result.verdict, ""))
 
 
+def trend_end(now_s: float) -> float:
+    """The end of the trend's last bar for engine time `now_s`: the next whole minute.
+
+    Bars then stand on whole minutes, so a trend changes only when a reading comes or a
+    minute passes, and it is the same whenever (and however often) it is drawn."""
+    return math.ceil(now_s / HISTORY_STEP_S) * HISTORY_STEP_S
+
+
+def trend(view: SubfieldView, now_s: float | None) -> str:
+    """The row's sparkline at engine time `now_s` (pure)."""
+    return sparkline(view.history, trend_end(now_s) if now_s is not None else None)
+
+
 def trend_key(view: SubfieldView, now_s: float | None) -> tuple[object, ...]:
-    """Changes when the trend of `view` may look different: a new point, or time moved a bucket."""
-    first = view.history[0][0] if view.history else None
-    bucket = int(now_s // (HISTORY_WINDOW_S / TREND_WIDTH)) if now_s is not None else None
-    return (len(view.history), first, bucket)
+    """Changes whenever `trend(view, now_s)` may: a point added, replaced or dropped, or
+    the last bar's minute passed."""
+    history = view.history
+    ends = (history[0], history[-1]) if history else None
+    return (len(history), ends, trend_end(now_s) if now_s is not None else None)
+
+
+def subfield_label(view: SubfieldView) -> str:
+    """`S1`, or `S1 north bed` when the subfield has a name."""
+    return f"{view.id} {view.name}" if view.name else view.id
 
 
 def sensor_cells(
-    view: SubfieldView, now_s: float | None, trend: str | None = None
+    view: SubfieldView, now_s: float | None, trend_text: str | None = None
 ) -> tuple[Cell, ...]:
     """The table cells of one subfield, in COLUMNS order, as (text, style).
 
     VWC and volts show only for a current reading (ok or dry): a stale, faulty or unknown
     sensor shows `—`, never its last value; its age says how old that reading is.
-    `trend` is the row's sparkline when the caller has it already.
+    `trend_text` is the row's sparkline when the caller has it already.
     """
     style = STATE_STYLE.get(view.state, "")
     age_s = now_s - view.reading_s if now_s is not None and view.reading_s is not None else None
     return (
-        (view.id, "bold"),
+        (subfield_label(view), "bold"),
         (f"{view.vwc_pct:5.1f}" if view.vwc_pct is not None else "    —", style),
         (f"{view.sensor_v:5.2f}" if view.sensor_v is not None else "    —", ""),
         (view.state, style),
         (format_age(age_s), "yellow" if view.state == "stale" else ""),
-        (sparkline(view.history, now_s) if trend is None else trend, "cyan"),
+        (trend(view, now_s) if trend_text is None else trend_text, "cyan"),
         format_inspection(view.last_inspection),
     )
 
 
-def header_line() -> str:
+def _widths(id_width: int) -> tuple[int, ...]:
+    return (id_width, *(w for _, _, w in COLUMNS[1:]))
+
+
+def _fit_cell(text: str, width: int) -> str:
+    """`text` padded or cut to `width` cells, a cut marked with `…`."""
+    if cell_len(text) > width:
+        return set_cell_size(text, width - 1) + "…"
+    return set_cell_size(text, width)
+
+
+def header_line(id_width: int = ID_WIDTH) -> str:
     """The column titles, aligned with the rows."""
-    return "".join(f" {set_cell_size(label, width)} " for _, label, width in COLUMNS)
+    return "".join(
+        f" {set_cell_size(label, w)} "
+        for (_, label, _), w in zip(COLUMNS, _widths(id_width), strict=True)
+    )
 
 
-def row_line(cells: tuple[Cell, ...]) -> str:
+def row_line(cells: tuple[Cell, ...], id_width: int = ID_WIDTH) -> str:
     """The plain text of one row, aligned with `header_line` (pure)."""
     return "".join(
-        f" {set_cell_size(text, width)} "
-        for (text, _), (_, _, width) in zip(cells, COLUMNS, strict=True)
+        f" {_fit_cell(text, w)} " for (text, _), w in zip(cells, _widths(id_width), strict=True)
     )
+
+
+def line_width(id_width: int = ID_WIDTH) -> int:
+    """Characters in a row with the first column `id_width` wide."""
+    return sum(w + 2 for w in _widths(id_width))
 
 
 @lru_cache(maxsize=64)
@@ -155,11 +197,29 @@ def _style(spec: str) -> Style:
     return Style.parse(spec) if spec else Style()
 
 
+class SensorsHeader(Widget):
+    """The column titles over a SensorsTable, as wide as its first column is now."""
+
+    DEFAULT_CSS = """
+    SensorsHeader { height: 1; }
+    """
+
+    def __init__(self, table: SensorsTable, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.table = table
+        table.header = self
+
+    def render(self) -> Text:
+        return Text(header_line(self.table.id_width), no_wrap=True, overflow="crop")
+
+
 class SensorsTable(ScrollView, can_focus=True):
     """A row per subfield; the cursor selects the subfield that `inspect` sends the robot to.
 
-    Drawn with the line API: only visible rows are rendered, each row's strip is cached
-    until that subfield changes, so hundreds of subfields reporting fast cost little.
+    Drawn with the line API: only visible rows are rendered. A row's cells are a function
+    of its subfield and the engine time alone, worked out when the row is drawn and kept
+    until either changes what they say; so however messages are batched, the table shows
+    what a fresh start at that moment would, and hundreds of subfields cost little.
     """
 
     DEFAULT_CSS = """
@@ -184,9 +244,20 @@ class SensorsTable(ScrollView, can_focus=True):
     def __init__(self, **kwargs: object) -> None:
         super().__init__(**kwargs)  # type: ignore[arg-type]
         self._keys: list[str] = []
-        self._cells: dict[str, tuple[Cell, ...]] = {}
-        self._strips: dict[str, Strip] = {}
+        self._views: dict[str, SubfieldView] = {}
+        self._now: float | None = None
+        self._version: dict[str, int] = {}
+        """Bumped when a subfield's record changes (a reading, an alarm, a verdict)."""
+        self._cells: dict[str, tuple[tuple[object, ...], tuple[Cell, ...]]] = {}
         self._trends: dict[str, tuple[tuple[object, ...], str]] = {}
+        self._strips: dict[str, tuple[tuple[Cell, ...], int, Strip]] = {}
+        self._drawn: dict[str, tuple[Cell, ...]] = {}
+        """The cells each row was last drawn with."""
+        self._longest = ID_WIDTH
+        self.id_width = ID_WIDTH
+        """Width of the first column: ids, and names when there is room."""
+        self.header: Widget | None = None
+        """Redrawn when the columns change."""
         self.cursor_row = 0
         """Index of the highlighted row."""
 
@@ -202,8 +273,10 @@ class SensorsTable(ScrollView, can_focus=True):
         return len(self._keys)
 
     def row_text(self, sid: str) -> str:
-        """The plain text of a subfield's row, as drawn."""
-        return row_line(self._cells[sid])
+        """The plain text of a subfield's row, as drawn ("" for a subfield not in the table)."""
+        if sid not in self._views:
+            return ""
+        return row_line(self.cells(sid), self.id_width)
 
     # -- data ------------------------------------------------------------------------------
 
@@ -211,40 +284,71 @@ class SensorsTable(ScrollView, can_focus=True):
         """All rows anew (after a snapshot), keeping the cursor on the same subfield."""
         keep = self.selected
         self._keys = list(state.subfields)
+        self._views = state.subfields
+        self._now = state.display_now
+        self._version = dict.fromkeys(self._keys, 0)
+        self._cells.clear()
         self._trends.clear()
-        self._cells = {sid: self._row(v, state.display_now) for sid, v in state.subfields.items()}
         self._strips.clear()
-        self.virtual_size = Size(self._line_width(), len(self._keys))
+        self._drawn.clear()
+        self._longest = max((cell_len(subfield_label(v)) for v in self._views.values()), default=0)
+        self._fit_columns()
+        self.virtual_size = Size(line_width(self.id_width), len(self._keys))
         self.cursor_row = self._keys.index(keep) if keep in self._keys else 0
         self.refresh(layout=True)
 
     def update_rows(self, state: ConsoleState, ids: Iterable[str]) -> None:
-        """Redraw the given rows (only those on screen cost anything to draw)."""
+        """Subfields whose record changed, and the engine time now: only rows on screen
+        whose text changes are drawn again."""
         for sid in ids:
-            view = state.subfields.get(sid)
-            if view is None or sid not in self._cells:
-                continue
-            self._cells[sid] = self._row(view, state.display_now)
-            self._strips.pop(sid, None)
-        self.refresh()
-
-    def _row(self, view: SubfieldView, now_s: float | None) -> tuple[Cell, ...]:
-        # The sparkline is the costly cell: redrawn only when it can look different.
-        key = trend_key(view, now_s)
-        cached = self._trends.get(view.id)
-        if cached is None or cached[0] != key:
-            cached = self._trends[view.id] = (key, sparkline(view.history, now_s))
-        return sensor_cells(view, now_s, cached[1])
+            if sid in self._version:
+                self._version[sid] += 1
+        self._now = state.display_now
+        self._refresh_changed()
 
     def refresh_ages(self, state: ConsoleState) -> None:
-        """Ages (and trends) move with engine time even when a sensor is silent."""
-        self.update_rows(state, self._keys)
+        """Engine time moved: ages (and trends) may read differently, even for silent sensors."""
+        self.update_rows(state, ())
+
+    def cells(self, sid: str) -> tuple[Cell, ...]:
+        """The cells of a subfield's row now (computed when they can have changed)."""
+        view = self._views[sid]
+        now = self._now
+        age = now - view.reading_s if now is not None and view.reading_s is not None else None
+        key = (self._version[sid], format_age(age), trend_key(view, now))
+        cached = self._cells.get(sid)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        tkey = key[2]
+        kept = self._trends.get(sid)
+        if kept is None or kept[0] != tkey:
+            kept = self._trends[sid] = (tkey, trend(view, now))
+        cells = sensor_cells(view, now, kept[1])
+        if cached is not None and cached[1] == cells:
+            cells = cached[1]  # the same object: its drawn strip stays valid
+        self._cells[sid] = (key, cells)
+        return cells
+
+    def _visible(self) -> range:
+        top = self.scroll_offset.y
+        return range(top, min(top + self.size.height, len(self._keys)))
+
+    def _refresh_changed(self) -> None:
+        for index in self._visible():
+            if self._drawn.get(self._keys[index]) is not self.cells(self._keys[index]):
+                self.refresh_line(index)
+
+    def _fit_columns(self) -> None:
+        # Names get the room the table has beyond its fixed columns.
+        room = ID_WIDTH + max(self.size.width - line_width(), 0)
+        width = max(ID_WIDTH, min(self._longest, room))
+        if width != self.id_width:
+            self.id_width = width
+            self._strips.clear()
+            if self.header is not None:
+                self.header.refresh()
 
     # -- drawing ---------------------------------------------------------------------------
-
-    @staticmethod
-    def _line_width() -> int:
-        return sum(width + 2 for _, _, width in COLUMNS)
 
     def render_line(self, y: int) -> Strip:
         index = y + self.scroll_offset.y
@@ -253,23 +357,27 @@ class SensorsTable(ScrollView, can_focus=True):
         if not 0 <= index < len(self._keys):
             return Strip.blank(width, base)
         sid = self._keys[index]
+        cells = self._drawn[sid] = self.cells(sid)
         cursor = index == self.cursor_row
-        strip = None if cursor else self._strips.get(sid)
-        if strip is None:
-            if cursor:
-                base = base + self.get_component_rich_style("sensors-table--cursor")
-            segments = [
-                Segment(f" {set_cell_size(text, w)} ", base + _style(spec))
-                for (text, spec), (_, _, w) in zip(self._cells[sid], COLUMNS, strict=True)
-            ]
-            strip = Strip(segments, self._line_width())
-            strip = strip.extend_cell_length(width, base).crop(0, width)
-            if not cursor:
-                self._strips[sid] = strip
+        drawn = None if cursor else self._strips.get(sid)
+        if drawn is not None and drawn[0] is cells and drawn[1] == width:
+            return drawn[2]
+        if cursor:
+            base = base + self.get_component_rich_style("sensors-table--cursor")
+        segments = [
+            Segment(f" {_fit_cell(text, w)} ", base + _style(spec))
+            for (text, spec), w in zip(cells, _widths(self.id_width), strict=True)
+        ]
+        strip = Strip(segments, line_width(self.id_width))
+        strip = strip.extend_cell_length(width, base).crop(0, width)
+        if not cursor:
+            self._strips[sid] = (cells, width, strip)
         return strip
 
     def on_resize(self) -> None:
         self._strips.clear()
+        self._fit_columns()
+        self.virtual_size = Size(line_width(self.id_width), len(self._keys))
 
     # -- cursor ----------------------------------------------------------------------------
 

@@ -67,15 +67,21 @@ async def test_80x24_dashboard_shows_every_panel_and_every_key(fake_engine: Fake
             ("i", "Inspect"),
             ("d", "Dry"),
             ("a", "Abort"),
+            ("b", "Dock"),
             ("SPC", "E-STOP"),
             ("r", "Reset"),
             ("t", "Auto"),
             ("m", "Map"),
             ("h", "History"),
             ("q", "Quit"),
-            ("^p", "Cmds"),
         ):
             assert f"{key} {label}" in footer
+        # Ctrl+P has no room at 80 columns (it works all the same); from 88 it is listed.
+        assert "^p" not in footer
+        await pilot.resize_terminal(88, 24)
+        await until(pilot, lambda: "^p Cmds" in screen_lines(app)[-1])
+        await pilot.resize_terminal(80, 24)
+        await until(pilot, lambda: "^p" not in screen_lines(app)[-1])
         # Every panel lies fully inside the terminal.
         for wid in ("#status", "#sensors", "#map", "#robot", "#log"):
             region = app.query_one(wid).region

@@ -71,8 +71,7 @@ async def until(pilot: Pilot, cond: Callable[[], object], timeout: float = 60.0)
 
 
 def row(app: FieldwatchApp, sid: str) -> str:
-    table = app.query_one(SensorsTable)
-    return table.row_text(sid) if sid in table._cells else ""
+    return app.query_one(SensorsTable).row_text(sid)
 
 
 def grid(app: FieldwatchApp) -> list[str]:

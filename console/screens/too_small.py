@@ -1,0 +1,46 @@
+"""What the console shows on a terminal smaller than it needs: one line saying so."""
+
+from __future__ import annotations
+
+from textual.app import ComposeResult
+from textual.geometry import Size
+from textual.screen import Screen
+from textual.widgets import Static
+
+MIN_SIZE = Size(80, 24)
+"""The smallest terminal the dashboard is drawn on."""
+
+
+def too_small(size: Size) -> bool:
+    return size.width < MIN_SIZE.width or size.height < MIN_SIZE.height
+
+
+def notice_text(size: Size) -> str:
+    return (
+        f"fieldwatch needs {MIN_SIZE.width} x {MIN_SIZE.height}; "
+        f"this terminal is {size.width} x {size.height}"
+    )
+
+
+class TooSmallScreen(Screen[None]):
+    """Over every other screen while the terminal is too small, instead of panels cut at
+    the edge. The app's keys stay live: Space is still the e-stop, q still quits."""
+
+    DEFAULT_CSS = """
+    TooSmallScreen #notice {
+        height: 1; text-style: bold; text-wrap: nowrap; text-overflow: ellipsis;
+    }
+    """
+
+    def __init__(self, size: Size) -> None:
+        super().__init__()
+        self._size = size
+
+    def compose(self) -> ComposeResult:
+        yield Static(notice_text(self._size), id="notice", markup=False)
+
+    def show(self, size: Size) -> None:
+        """The terminal's size changed (still too small)."""
+        self._size = size
+        if self.is_mounted:
+            self.query_one("#notice", Static).update(notice_text(size))
