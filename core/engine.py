@@ -55,6 +55,7 @@ from core.events import (
 from core.grid import Cell, FieldMap, Pose, field_map_to_dict
 from core.mission import InspectionResult, Leg, Stop, Trip, ViewpointValue
 from core.motion import Command, normalize_deg
+from core.safety import EstopLatch
 from core.sensors import (
     AlarmChange,
     AlarmTracker,
@@ -63,7 +64,6 @@ from core.sensors import (
     SensorSpec,
     convert,
 )
-from core.safety import EstopLatch
 from core.store_queue import RunBlocking, StoreQueue
 from core.subscription import Subscription
 from core.trip import (
@@ -437,7 +437,8 @@ class Engine:
             raise DeviceError(f"reset failed: {exc}") from None
         if not alive:
             self._set_link("robot", "down")
-            self._set_robot_state("fault")
+            # Still latched: say e-stopped, not just fault, while the e-stop holds.
+            self._set_robot_state("estopped" if self._estopped else "fault")
             raise DeviceError("reset failed: the robot does not answer")
         if not self._latch.release(seen):
             # An e-stop landed while the robot was being reset: the driver's reset may have

@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
 
 async def _serve(args: argparse.Namespace, config, path: Path) -> int:  # type: ignore[no-untyped-def]
     from console.compose import build_from_config, build_simulated
-    from console.service import Service
+    from console.service import DEFAULT_MAX_CLIENTS, Service
 
     if config is None:
         log.info("no configuration: running on the simulated field at speed %g", args.speed)
@@ -104,7 +104,11 @@ async def _serve(args: argparse.Namespace, config, path: Path) -> int:  # type: 
     def request(signum: int) -> None:
         loop.call_soon_threadsafe(stop.set)
 
-    service = Service(system.engine, path)
+    service = Service(
+        system.engine,
+        path,
+        max_clients=config.service.max_clients if config is not None else DEFAULT_MAX_CLIENTS,
+    )
     # Plain signal handlers (not loop.add_signal_handler): they halt the robot even while
     # the loop is busy, before the orderly shutdown below starts.
     shutdown = lifecycle.Shutdown(system.halt_robot, request).install()

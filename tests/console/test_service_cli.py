@@ -61,3 +61,45 @@ def test_socket_held_by_a_live_listener(capsys: pytest.CaptureFixture[str]) -> N
         assert path.exists()  # the live one's socket is left alone
     finally:
         holder.close()
+
+
+def test_serve_takes_max_clients_from_the_config(tmp_path: Path) -> None:
+    """`[service] max_clients` reaches the running service: one client served, the next told."""
+    import re
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    text = (Path(__file__).resolve().parents[2] / "fieldwatch.example.toml").read_text()
+    text = re.sub(r'^(port|camera|source) = "[^"]*"', r'\1 = "sim"', text, flags=re.M)
+    text = re.sub(r"^max_clients = \d+", "max_clients = 1", text, flags=re.M)
+    text = re.sub(r"^socket = .*$", "", text, flags=re.M)
+    config = tmp_path / "field.toml"
+    config.write_text(text)
+    folder = tmp_path / "run"
+    folder.mkdir(mode=0o700)
+    sock = folder / "fw.sock"
+    cmd = [sys.executable, "-m", "console.cli", "serve", "--config", str(config)]
+    cmd += ["--socket", str(sock), "--data-dir", str(tmp_path / "data")]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        end = time.monotonic() + 60.0
+        while not sock.exists():
+            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+            assert time.monotonic() < end, "serve never listened"
+            time.sleep(0.1)
+        first = socket.socket(socket.AF_UNIX)
+        first.settimeout(30.0)
+        first.connect(str(sock))
+        assert b'"snapshot"' in first.makefile("rb").readline()
+        second = socket.socket(socket.AF_UNIX)
+        second.settimeout(30.0)
+        second.connect(str(sock))
+        line = second.makefile("rb").readline()
+        assert b'"error"' in line and b"too many clients (1)" in line, line
+        first.close()
+        second.close()
+    finally:
+        proc.terminate()
+        proc.wait(30)

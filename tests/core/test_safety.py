@@ -63,3 +63,16 @@ async def test_a_reset_asked_for_before_an_estop_cannot_clear_it(tmp_path: Path)
     assert (await rig.engine.handle({"id": 1, "cmd": "estop"}))["ok"]
     reply = await rig.engine.handle({"id": 2, "cmd": "reset"}, seen_latch=seen)
     assert not reply["ok"] and rig.engine.robot_state == "estopped"
+
+
+async def test_a_reset_the_robot_does_not_answer_leaves_it_e_stopped(tmp_path: Path) -> None:
+    rig = await make_rig(tmp_path)
+    assert (await rig.engine.handle({"id": 1, "cmd": "estop"}))["ok"]
+
+    async def silent() -> bool:
+        return False
+
+    rig.robot.ping = silent  # type: ignore[method-assign]
+    reply = await rig.engine.handle({"id": 2, "cmd": "reset"})
+    assert not reply["ok"] and "does not answer" in reply["error"]
+    assert rig.engine.robot_state == "estopped"  # the latch holds: not merely "fault"
