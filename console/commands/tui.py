@@ -70,6 +70,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_args(args)
+    if args.attach:
+        _check_attach(str(args.attach))
     # Before anything is built: a simulated field would start its twins for nothing.
     if not (sys.stdin.isatty() and sys.stdout.isatty()):
         raise FieldwatchError("the console needs a terminal (without one: fieldwatch serve)")
@@ -106,6 +108,27 @@ def check_args(args: argparse.Namespace) -> None:
         raise InputError("--in-process runs an engine here; --attach uses a service's")
     if args.config is not None and not Path(args.config).is_file():
         raise InputError(f"config file not found: {args.config}")
+
+
+def _check_attach(path: str) -> None:
+    """A service must answer at `path` once; only then does the console reconnect on loss.
+
+    A mistyped path or a regular file would otherwise be retried forever.
+    """
+    import stat
+
+    from console.spawn import service_answers
+
+    try:
+        mode = Path(path).lstat().st_mode
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such socket (is `fieldwatch serve` running?)") from None
+    except OSError as exc:
+        raise InputError(f"{path}: {exc.strerror or exc}") from None
+    if not stat.S_ISSOCK(mode):
+        raise InputError(f"{path}: not a socket (the service's socket is given with --socket)")
+    if not service_answers(path):
+        raise InputError(f"{path}: no fieldwatch service answers there")
 
 
 def run_app(app: FieldwatchApp, system: System | None) -> int:
