@@ -275,8 +275,15 @@ def _wire(
         if system_holder:
             system_holder[0].on_link("sensors")(state)
 
+    # The sensors' own ADCs (`adc_bits`, `vref_v`) turn their counts into volts in the feed,
+    # as `core.sensors.convert` does: a 12-bit sensor's 3000 is a reading, not a bad line.
     feed = XBeeSensorFeed(
-        port, net.mode, net.baudrate, clock=clock.now, on_link=on_feed_link
+        port,
+        net.mode,
+        net.baudrate,
+        clock=clock.now,
+        specs=config.sensors,
+        on_link=on_feed_link,
     ).start(connect="network" in sims)
     closers.append(feed.close)
 

@@ -67,12 +67,35 @@ class AlarmPolicy:
 # --- conversion -------------------------------------------------------------------------
 
 
-def adc_to_volts(raw: int, spec: SensorSpec) -> float:
-    """ADC counts -> volts at the XBee pin: raw / (2**bits - 1) * VREF (Digi's formula)."""
-    full = (1 << spec.adc_bits) - 1
+@dataclass(frozen=True)
+class Adc:
+    """An analog-to-digital converter: what its counts mean. `SensorSpec` is one too."""
+
+    adc_bits: int = 10
+    vref_v: float = 1.2
+    """The XBee ZigBee S2/S2C's own: 10 bits, 1.2 V."""
+
+
+def adc_full_scale(adc: Adc | SensorSpec) -> int:
+    """The largest count the ADC gives: 2**bits - 1."""
+    return (1 << adc.adc_bits) - 1
+
+
+def counts_to_volts(raw: int, adc: Adc | SensorSpec) -> float:
+    """ADC counts -> volts at the pin: raw / (2**bits - 1) * VREF (Digi's formula).
+
+    The one conversion of counts: the feed (`hardware.sensor_feed`), `convert` and
+    `adc_to_volts` all use it. No range check: see `adc_full_scale`.
+    """
+    return raw * adc.vref_v / adc_full_scale(adc)
+
+
+def adc_to_volts(raw: int, spec: Adc | SensorSpec) -> float:
+    """`counts_to_volts`, or `InputError` for counts the ADC cannot give."""
+    full = adc_full_scale(spec)
     if not 0 <= raw <= full:
         raise InputError(f"ADC reading {raw} outside 0..{full} for a {spec.adc_bits}-bit ADC")
-    return raw * spec.vref_v / full
+    return counts_to_volts(raw, spec)
 
 
 def sensor_volts(pin_v: float, spec: SensorSpec) -> float:
@@ -138,9 +161,8 @@ def convert(sample: SensorSample, spec: SensorSpec) -> SensorReading:
     Never raises on a sample: counts beyond the spec's ADC range (a wrong `adc_bits`, or
     a corrupt line) and implausible volts give a `fault` reading without moisture.
     """
-    full = (1 << spec.adc_bits) - 1
-    in_range = sample.raw is None or 0 <= sample.raw <= full
-    pin_v = sample.volts if sample.raw is None else sample.raw * spec.vref_v / full
+    in_range = sample.raw is None or 0 <= sample.raw <= adc_full_scale(spec)
+    pin_v = sample.volts if sample.raw is None else counts_to_volts(sample.raw, spec)
     v = sensor_volts(pin_v, spec)
     ok = in_range and plausible(v, spec)
     return SensorReading(
@@ -168,10 +190,20 @@ def find_spec(
     A spec's node matches the sample's node (address or name, any case) or, through
     `names` (address -> node identifier, as the feed learns them), the node's name.
     """
-    node = sample.node.upper()
-    alias = (names or {}).get(sample.node)
+    return spec_for(sample.node, sample.channel, specs, names)
+
+
+def spec_for(
+    node_text: str,
+    channel_text: str,
+    specs: Iterable[SensorSpec],
+    names: Mapping[str, str] | None = None,
+) -> SensorSpec | None:
+    """`find_spec` for a node and channel, before there is a sample (the feed's own use)."""
+    node = node_text.upper()
+    alias = (names or {}).get(node_text)
     keys = {node} if alias is None else {node, alias.upper()}
-    channel = sample.channel.upper()
+    channel = channel_text.upper()
     for spec in specs:
         if spec.node.upper() in keys and spec.channel.upper() == channel:
             return spec

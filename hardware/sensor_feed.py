@@ -8,11 +8,11 @@ import itertools
 import queue
 import threading
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 from core.errors import DeviceError, InputError
-from core.sensors import SensorSample
+from core.sensors import Adc, SensorSample, SensorSpec, adc_full_scale, counts_to_volts, spec_for
 from hardware.serialport import LinkDown, SerialLink
 from hardware.xbee import (
     ATCommand,
@@ -26,6 +26,7 @@ from hardware.xbee import (
     TransmitRequest,
     TransmitStatus,
     encode_frame,
+    format_addr64,
     parse_addr64,
     parse_frame,
     parse_text_line,
@@ -64,13 +65,20 @@ class XBeeSensorFeed:
     blocking reads with timeouts; samples reach asyncio consumers of `samples()` through
     `call_soon_threadsafe`, and plain code through `iter_samples()` / `get()`. The port
     is reopened with backoff when the device goes away; `on_link('up'|'down')` says so.
-    ADC counts are converted to pin volts with `adc_bits`/`vref_v` (XBee S2C: 10 bits,
-    1.2 V); `core.sensors.convert` redoes it with each sensor's own spec. The supply
-    reading is scaled by `supply_scale_v` volts per count (millivolts on S2C and XBee 3).
+    ADC counts become pin volts by `core.sensors.counts_to_volts` with the ADC of the
+    sample's sensor in `specs` (the config's `[[sensors]]`: its `adc_bits`, `vref_v`), as
+    `core.sensors.convert` does, or with `adc_bits`/`vref_v` (XBee S2C: 10 bits, 1.2 V)
+    for a node no spec names. A text line whose count that ADC cannot give is a bad line.
+    The supply reading is scaled by `supply_scale_v` volts per count (millivolts on S2C
+    and XBee 3).
 
-    In API modes the feed asks each new node for its node identifier once
-    (`resolve_names`, remote AT NI; see `node_names`) and for its RSSI at most every
-    `rssi_every_s` seconds (remote AT DB); later samples from it carry `rssi_dbm`.
+    In API modes the feed learns the nodes' identifiers (`resolve_names`; see
+    `node_names`): each time the link comes up it asks the coordinator for a node
+    discovery (local AT ND), whose answers name every node that has joined, so that even
+    the first sample of a node configured by its NI finds its sensor; a node that did
+    not answer is asked itself (remote AT NI) on its first sample. It asks each node for
+    its RSSI at most every `rssi_every_s` seconds (remote AT DB); later samples from it
+    carry `rssi_dbm`.
     """
 
     def __init__(
@@ -82,6 +90,7 @@ class XBeeSensorFeed:
         *,
         adc_bits: int = 10,
         vref_v: float = 1.2,
+        specs: Sequence[SensorSpec] = (),
         on_link: Callable[[str], None] | None = None,
         timeout_s: float = 0.2,
         backoff: tuple[float, float] = (0.2, 5.0),
@@ -96,8 +105,9 @@ class XBeeSensorFeed:
         self.mode = mode
         self.baudrate = baudrate
         self.clock = clock
-        self.adc_full = (1 << adc_bits) - 1
-        self.vref_v = vref_v
+        self.adc = Adc(adc_bits, vref_v)
+        """The ADC of nodes no spec names."""
+        self.specs = tuple(specs)
         self.on_link = on_link
         self.timeout_s = timeout_s
         self.backoff = backoff
@@ -125,7 +135,8 @@ class XBeeSensorFeed:
         self._asked_name: set[str] = set()
         self._asked_rssi: dict[str, float] = {}
         self._queries: dict[int, tuple[str, str]] = {}
-        """Frame id -> (node, command) of our own remote AT queries."""
+        """Frame id -> (node, command) of our own remote AT queries (and of our ND: node "")."""
+        self._discover_pending = False
 
     # -- life cycle --------------------------------------------------------------------
     def start(self, *, connect: bool = True) -> XBeeSensorFeed:
@@ -312,6 +323,9 @@ class XBeeSensorFeed:
         if state == "closed" or state == self._link_state:
             return
         self._link_state = state
+        if state == "up" and self.resolve_names and self.mode != "text":
+            # Sent by the reader thread: this may run inside the link's own write.
+            self._discover_pending = True
         if state == "down":
             # Bytes of a frame cut by the unplug must not join the next port's bytes.
             self._reset_pending = True
@@ -323,6 +337,9 @@ class XBeeSensorFeed:
         link = self._link
         assert link is not None
         while not self._closed.is_set():
+            if self._discover_pending:
+                self._discover_pending = False
+                self._discover()
             try:
                 data = link.read_available()
             except LinkDown:
@@ -356,7 +373,7 @@ class XBeeSensorFeed:
                         node=node,
                         channel=channel,
                         raw=raw,
-                        volts=raw * self.vref_v / self.adc_full,
+                        volts=counts_to_volts(raw, self._adc_of(node, channel)),
                         time_s=now,
                         supply_v=supply,
                         rssi_dbm=self._rssi.get(node),
@@ -369,6 +386,8 @@ class XBeeSensorFeed:
                 self._on_line(line, sender=frame.node)
         elif isinstance(frame, RemoteATResponse) and frame.frame_id in self._queries:
             self._answered(frame)
+        elif isinstance(frame, ATResponse) and self._queries.get(frame.frame_id) == ("", "ND"):
+            self._discovered(frame)
         elif isinstance(frame, TransmitStatus | ATResponse | RemoteATResponse):
             with self._replies_cv:
                 self._replies[frame.frame_id] = frame
@@ -392,6 +411,28 @@ class XBeeSensorFeed:
             self._queries[frame_id] = (node, command)
             with contextlib.suppress(DeviceError):  # link just dropped: ask next time
                 self._send(RemoteATCommand(frame_id, addr64, command, options=0).build())
+
+    def _discover(self) -> None:
+        """Ask the coordinator which nodes have joined, and their names (AT ND)."""
+        frame_id = next(self._frame_ids)
+        self._queries[frame_id] = ("", "ND")
+        with contextlib.suppress(DeviceError):  # link just dropped: asked again when up
+            self._send(ATCommand(frame_id, "ND", b"").build())
+
+    def _discovered(self, reply: ATResponse) -> None:
+        """One node of the ND answer: MY(2) SH+SL(8) NI 0 ...; an empty one ends it."""
+        data = reply.data
+        if reply.status != 0 or not data:
+            self._queries.pop(reply.frame_id, None)
+            return
+        if len(data) < 11:
+            self._counts["malformed"] += 1
+            return
+        node = format_addr64(int.from_bytes(data[2:10], "big"))
+        name = data[10:].split(b"\x00", 1)[0].decode("ascii", errors="replace").strip()
+        if name:
+            self._names[node] = name
+            self._asked_name.add(node)
 
     def _answered(self, reply: RemoteATResponse) -> None:
         node, command = self._queries.pop(reply.frame_id)
@@ -425,10 +466,11 @@ class XBeeSensorFeed:
                 self._counts["bad_lines"] += 1
             return
         if reading.raw is not None:
-            if reading.raw > self.adc_full:
+            adc = self._adc_of(reading.node, reading.channel)
+            if not 0 <= reading.raw <= adc_full_scale(adc):
                 self._counts["bad_lines"] += 1
                 return
-            volts = reading.raw * self.vref_v / self.adc_full
+            volts = counts_to_volts(reading.raw, adc)
         else:
             assert reading.volts is not None
             volts = reading.volts
@@ -441,6 +483,11 @@ class XBeeSensorFeed:
                 time_s=self.clock(),
             )
         )
+
+    def _adc_of(self, node: str, channel: str) -> Adc | SensorSpec:
+        """The ADC that made a node's counts: its sensor's, else the feed's default."""
+        spec = spec_for(node, channel, self.specs, self._names) if self.specs else None
+        return spec if spec is not None else self.adc
 
     def _emit(self, sample: SensorSample) -> None:
         self._counts["samples"] += 1

@@ -80,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
         if port == SIM:
             specs = specs or _paper_sensors()
             port = stack.enter_context(_simulated_network(specs, mode))
-        feed = XBeeSensorFeed(port, mode, baud or 9600, clock=time.time, on_link=_LinkNotes())
+        feed = XBeeSensorFeed(
+            port, mode, baud or 9600, clock=time.time, specs=specs or (), on_link=_LinkNotes()
+        )
         stack.enter_context(feed.start())
         return _print_readings(feed, specs, args)
     return 0  # pragma: no cover - the with block returns

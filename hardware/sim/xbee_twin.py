@@ -151,6 +151,7 @@ class XBeeCoordinatorTwin:
             "IR": b"\x00\x00",
             "EE": b"\x00",
             "NJ": b"\xff",
+            "NT": b"\x3c",  # node discovery time: 6 s (in 100 ms)
             "D0": b"\x01",
             "D1": b"\x00",
             "D2": b"\x00",
@@ -398,6 +399,9 @@ class XBeeCoordinatorTwin:
         name = cmd.command.upper()
         status, value = AT_OK, b""
         old_mode = self.api_mode
+        if name == "ND" and not cmd.parameter:
+            self._node_discovery(cmd.frame_id)
+            return
         if name in ("AC", "WR", "FR", "RE", "ND", "AS"):
             if name == "AC":
                 self._apply_queued()
@@ -422,6 +426,31 @@ class XBeeCoordinatorTwin:
         if self.api_mode != old_mode:
             with self._lock:
                 self._decoder = FrameDecoder(escaped=self.api_mode == 2)
+
+    def _node_discovery(self, frame_id: int) -> None:
+        """ND: one AT response per router that answers, as a Zigbee coordinator gives them.
+
+        Each response holds MY, SH+SL, the router's NI (0-terminated), its parent's 16-bit
+        address (the coordinator's, 0xFFFE as routers report), device type 1 (router), a
+        status byte, the profile id (0xC105) and Digi's manufacturer id (0x101E). A real
+        radio spreads them over NT; the twin sends them at once, and no end frame (Zigbee
+        firmware sends none: a host waits out NT).
+        """
+        if not frame_id:
+            return
+        for router in self.routers:
+            record = (
+                router.addr16.to_bytes(2, "big")
+                + bytes.fromhex(router.addr64)
+                + router.node_id.encode("ascii")
+                + b"\x00"
+                + b"\xff\xfe"
+                + b"\x01"
+                + b"\x00"
+                + b"\xc1\x05"
+                + b"\x10\x1e"
+            )
+            self.send_frame(ATResponse(frame_id, "ND", AT_OK, record).build())
 
     def _apply_queued(self) -> None:
         self.params.update(self._queued)

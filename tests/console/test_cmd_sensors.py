@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import threading
 from pathlib import Path
 
 import pytest
@@ -147,3 +149,96 @@ def test_simulated_network_runs_the_paper_sensors(capsys: pytest.CaptureFixture[
     records = json_lines(capsys.readouterr().out)
     assert sorted(r["subfield"] for r in records) == ["S1", "S2", "S3", "S4", "S5"]
     assert all(0 <= r["vwc_pct"] <= 100 for r in records)
+
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def example_config_all_sim(tmp_path: Path) -> Path:
+    """fieldwatch.example.toml with every device `"sim"`, as a first try of it would be."""
+    text = (REPO / "fieldwatch.example.toml").read_text(encoding="utf-8")
+    text = re.sub(r'^(port|camera|source) = "[^"]*"', r'\1 = "sim"', text, flags=re.M)
+    path = tmp_path / "example-sim.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_the_example_config_on_the_simulated_network_matches_every_sensor(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # S3 is configured by its node identifier ("SOIL-3"), the others by address: the very
+    # first round of readings must already find all five.
+    config = example_config_all_sim(tmp_path)
+    assert main(["sensors", "--config", str(config), "--count", "5", "--json"]) == 0
+    records = json_lines(capsys.readouterr().out)
+    assert sorted(r["subfield"] for r in records) == ["S1", "S2", "S3", "S4", "S5"]
+    s3 = next(r for r in records if r["subfield"] == "S3")
+    assert s3["name"] == "SOIL-3" and s3["vwc_pct"] is not None
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "expected"),
+    [
+        ("--baud", "12345", "a baud rate: one of 1200, 2400, 4800, 9600"),
+        ("--idle-timeout", "-1", "a number greater than 0"),
+        ("--idle-timeout", "0", "a number greater than 0"),
+    ],
+)
+def test_options_are_checked_in_the_configs_words(
+    option: str, value: str, expected: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["sensors", "--port", "sim", option, value])
+    assert done.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert f"argument {option}: {value} is not valid, expected {expected}" in err
+
+
+def test_text_mode_counts_use_the_configs_adc_bits(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "twelve-bit.toml"
+    with XBeeCoordinatorTwin(ROUTERS, api_mode=0, interval_s=0, source=source) as twin:
+        path.write_text(
+            f"""
+[field]
+camera = "sim"
+
+[robot]
+port = "sim"
+
+[network]
+port = "{twin.port}"
+mode = "text"
+
+[[sensors]]
+subfield = "S7"
+node = "S7"
+adc_bits = 12
+divider = 2.0
+""",
+            encoding="utf-8",
+        )
+        done = threading.Event()
+
+        def node_s7() -> None:  # a 12-bit sensor node talking through a transparent router
+            while not done.wait(0.05):
+                twin.inject_garbage(b"S7 AD1 3000\r\n")
+
+        sender = threading.Thread(target=node_s7, daemon=True)
+        sender.start()
+        try:
+            status = main(
+                ["sensors", "--config", str(path), "--count", "1", "--idle-timeout", "3", "--json"]
+            )
+        finally:
+            done.set()
+            sender.join()
+    assert status == 0, capsys.readouterr().err
+    (record,) = json_lines(capsys.readouterr().out)
+    pin = 3000 * 1.2 / 4095  # 12 bits, the default 1.2 V reference
+    assert record["subfield"] == "S7" and record["raw"] == 3000
+    assert record["volts"] == pytest.approx(pin, abs=1e-4)
+    assert record["sensor_v"] == pytest.approx(pin * 2.0, abs=1e-4)
+    assert record["state"] == "ok" and record["bad_frames"] == 0

@@ -19,6 +19,7 @@ from core.config import load_config
 from core.grid import Pose
 from hardware.sim.aerial_image import paper_scene, render_aerial
 from hardware.sim.world import SimWorld
+from hardware.sim.xbee_twin import XBeeCoordinatorTwin
 
 pytestmark = pytest.mark.timeout(90)
 WAIT_S = 30.0
@@ -200,3 +201,59 @@ async def test_the_console_runs_on_the_simulated_system(tmp_path: Path) -> None:
         while world.firebird.plugged:
             await asyncio.sleep(0.05)
     assert _stopped_last(world)  # quitting stopped the robot on the way out
+
+
+async def test_a_12_bit_sensor_on_a_text_network_is_read_with_its_own_adc(tmp_path: Path) -> None:
+    # The sensor's `adc_bits` reaches the feed: its count 3000 is a reading, not a bad line.
+    photo, _ = render_aerial(paper_scene(robot=Pose(1000.0, 1450.0, 90.0)))
+    cv2.imwrite(str(tmp_path / "field.png"), photo)
+    with XBeeCoordinatorTwin([], api_mode=0, interval_s=0) as twin:
+        path = tmp_path / "fieldwatch.toml"
+        path.write_text(
+            f"""
+[field]
+image = "field.png"
+dock_mm = [1000.0, 1450.0]
+
+[robot]
+port = "sim"
+
+[network]
+port = "{twin.port}"
+mode = "text"
+
+[camera]
+source = "sim"
+
+[[sensors]]
+subfield = "S1"
+node = "S7"
+adc_bits = 12
+divider = 2.0
+"""
+        )
+        system = build_from_config(load_config(path), store=False, speed=20.0)
+        await system.start()
+        try:
+            client = InProcessClient(system.engine)
+            await client.connect()
+
+            async def node_s7() -> None:
+                while True:
+                    twin.inject_garbage(b"S7 AD1 3000\r\n")
+                    await asyncio.sleep(0.05)
+
+            sender = asyncio.create_task(node_s7())
+            try:
+                reading = await _until(client, lambda e: e["kind"] == "reading")
+            finally:
+                sender.cancel()
+            stats = system.feed.stats if system.feed is not None else None
+        finally:
+            await system.close()
+    pin = 3000 * 1.2 / 4095
+    assert (reading["subfield"], reading["raw"]) == ("S1", 3000)
+    assert reading["pin_v"] == pytest.approx(pin, abs=1e-4)
+    assert reading["sensor_v"] == pytest.approx(2.0 * pin, abs=1e-3)
+    assert reading["state"] == "ok" and reading["vwc_pct"] is not None
+    assert stats is not None and stats.bad_lines == 0

@@ -8,13 +8,16 @@ from hypothesis import strategies as st
 
 from core.errors import InputError
 from core.sensors import (
+    Adc,
     AlarmChange,
     AlarmPolicy,
     AlarmTracker,
     SensorSample,
     SensorSpec,
+    adc_full_scale,
     adc_to_volts,
     convert,
+    counts_to_volts,
     find_spec,
     sensor_volts,
     vwc_from_volts,
@@ -34,6 +37,25 @@ def test_adc_to_volts_follows_digis_formula() -> None:
     xbee3 = SensorSpec(subfield="S1", node="n", adc_bits=12, vref_v=2.5)
     assert adc_to_volts(4095, xbee3) == pytest.approx(2.5)
     assert adc_to_volts(2048, xbee3) == pytest.approx(2048 * 2.5 / 4095)
+
+
+@given(
+    bits=st.integers(min_value=8, max_value=16),
+    vref=st.floats(min_value=0.5, max_value=5.0),
+    data=st.data(),
+)
+def test_one_conversion_of_counts_for_every_adc(
+    bits: int, vref: float, data: st.DataObject
+) -> None:
+    # Digi's formula, written out here, against each way counts become volts in core.
+    raw = data.draw(st.integers(min_value=0, max_value=(1 << bits) - 1))
+    spec = SensorSpec(subfield="S1", node="n", adc_bits=bits, vref_v=vref)
+    expected = raw * vref / (2**bits - 1)
+    assert adc_full_scale(spec) == adc_full_scale(Adc(bits, vref)) == 2**bits - 1
+    assert counts_to_volts(raw, spec) == counts_to_volts(raw, Adc(bits, vref))
+    assert counts_to_volts(raw, spec) == pytest.approx(expected, rel=1e-12)
+    assert adc_to_volts(raw, spec) == counts_to_volts(raw, spec)
+    assert convert(SensorSample("n", "AD1", raw, -1.0, 0.0), spec).pin_v == adc_to_volts(raw, spec)
 
 
 @pytest.mark.parametrize("raw", [-1, 1024])

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import pytest
 
 from core.errors import InputError
-from core.sensors import SensorSample
+from core.sensors import SensorSample, SensorSpec, convert, find_spec
 from hardware.sensor_feed import XBeeSensorFeed
 from hardware.serialport import PortError
 from hardware.sim.xbee_twin import SimRouter, XBeeCoordinatorTwin
@@ -113,6 +113,25 @@ def test_text_mode_counts_bad_lines(twin_feed: tuple[XBeeCoordinatorTwin, XBeeSe
     sample = take(feed, 1)[0]
     assert (sample.node, sample.channel, sample.raw) == ("S7", "AD3", 17)
     assert feed.stats.bad_lines == 1
+
+
+def test_text_counts_are_converted_with_their_sensors_adc() -> None:
+    # S7 has a 12-bit ADC with a 2.5 V reference; S8 is in no spec: the XBee's 10 bits.
+    s7 = SensorSpec(subfield="S1", node="S7", adc_bits=12, vref_v=2.5, divider=2.0)
+    with XBeeCoordinatorTwin(ROUTERS, api_mode=0, interval_s=0, source=source) as twin:
+        feed = XBeeSensorFeed(twin.port, "text", specs=[s7], backoff=(0.05, 0.2), timeout_s=0.05)
+        with feed:
+            twin.inject_garbage(b"S7 AD1 3000\r\nS8 AD1 3000\r\nS8 AD1 1000\r\ns7 AD1 4095\r\n")
+            a, b, c = take(feed, 3)
+            assert feed.get(0.2) is None
+            stats = feed.stats
+    assert (a.node, a.raw) == ("S7", 3000)
+    assert a.volts == pytest.approx(3000 * 2.5 / 4095)
+    # The same volts as core's conversion of the sample with the spec: one path.
+    assert convert(a, s7).pin_v == a.volts and convert(a, s7).state != "fault"
+    assert (b.node, b.raw, b.volts) == ("S8", 1000, pytest.approx(1000 * 1.2 / 1023))
+    assert (c.node, c.raw, c.volts) == ("s7", 4095, pytest.approx(2.5))
+    assert stats.bad_lines == 1  # S8's 3000: more than a 10-bit ADC can give
 
 
 @pytest.mark.parametrize("twin_feed", MODES[:2], indirect=True, ids=["api1", "api2"])
@@ -320,18 +339,39 @@ def test_service_may_start_before_the_radio_is_plugged(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("twin_feed", MODES[:2], indirect=True, ids=["api1", "api2"])
-def test_node_names_and_rssi_are_learnt_from_the_nodes(
+def test_node_names_come_from_node_discovery_before_any_sample(
     twin_feed: tuple[XBeeCoordinatorTwin, XBeeSensorFeed],
 ) -> None:
     twin, feed = twin_feed
+    # No sample yet: the names come from the coordinator's ND answer, so even the first
+    # sample of a node configured by its NI finds its sensor.
+    assert wait_for(lambda: len(feed.node_names) == 2)
+    assert feed.node_names == {ADDR["S1"]: "S1", ADDR["S2"]: "S2"}
+    assert [c.command for c in twin.at_log] == ["ND"]
     twin.send_samples()
     first = take(feed, 3)
-    assert all(s.rssi_dbm is None for s in first)  # not asked yet
-    assert wait_for(lambda: len(feed.node_names) == 2 and len(feed.node_rssi) == 2)
-    assert feed.node_names == {ADDR["S1"]: "S1", ADDR["S2"]: "S2"}
-    assert feed.node_rssi == {ADDR["S1"]: -48.0, ADDR["S2"]: -61.0}
-    twin.send_samples()
-    later = take(feed, 3)
+    spec = SensorSpec(subfield="S2", node="S2", channel="AD2")  # by name, not address
+    assert [find_spec(s, [spec], feed.node_names) for s in first].count(spec) == 1
+    assert wait_for(lambda: len(feed.node_rssi) == 2)
+    # Each node is asked for its RSSI only; nobody for a name ND already gave.
+    assert sorted(twin.remote_log) == sorted([(ADDR["S1"], "DB"), (ADDR["S2"], "DB")])
+
+
+@pytest.mark.parametrize("mode", ["api1", "api2"])
+def test_nodes_the_discovery_missed_are_asked_their_names(mode: str) -> None:
+    with XBeeCoordinatorTwin(ROUTERS, api_mode=int(mode[-1]), interval_s=0, source=source) as twin:
+        twin.silence()  # a radio that misses the ND (busy, or its nodes joined later)
+        with XBeeSensorFeed(twin.port, mode, backoff=(0.05, 0.2), timeout_s=0.05) as feed:
+            threading.Event().wait(0.3)
+            twin.silence(False)
+            twin.send_samples()
+            first = take(feed, 3)
+            assert all(s.rssi_dbm is None for s in first)  # not asked yet
+            assert wait_for(lambda: len(feed.node_names) == 2 and len(feed.node_rssi) == 2)
+            assert feed.node_names == {ADDR["S1"]: "S1", ADDR["S2"]: "S2"}
+            assert feed.node_rssi == {ADDR["S1"]: -48.0, ADDR["S2"]: -61.0}
+            twin.send_samples()
+            later = take(feed, 3)
     assert {(s.node, s.rssi_dbm) for s in later} == {(ADDR["S1"], -48.0), (ADDR["S2"], -61.0)}
     assert sorted(twin.remote_log) == sorted(
         [(ADDR["S1"], "NI"), (ADDR["S1"], "DB"), (ADDR["S2"], "NI"), (ADDR["S2"], "DB")]

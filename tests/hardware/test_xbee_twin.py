@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -87,6 +88,24 @@ def test_digi_xbee_receives_the_twins_io_samples(
     assert s2.get_analog_value(IOLine.DIO0_AD0) == counts(0.250)  # type: ignore[attr-defined]
     assert s2.get_analog_value(IOLine.DIO2_AD2) == counts(1.100)  # type: ignore[attr-defined]
     assert s1.power_supply_value == 3300  # type: ignore[attr-defined]
+
+
+def test_digi_xbee_discovers_the_routers_with_their_names(
+    digi: tuple[XBeeCoordinatorTwin, XBeeDevice],
+) -> None:
+    twin, device = digi
+    twin.params["NT"] = b"\x20"  # discovery time 3.2 s, the shortest Zigbee allows
+    network = device.get_network()
+    network.start_discovery_process()
+    deadline = time.monotonic() + 30
+    while network.is_discovery_running() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    # digi-xbee's own parse of the twin's ND answers: address, 16-bit address, NI, role.
+    found = {
+        (str(r.get_64bit_addr()), str(r.get_16bit_addr()), r.get_node_id(), r.get_role())
+        for r in network.get_devices()
+    }
+    assert found == {(r.addr64, f"{r.addr16:04X}", r.node_id, Role.ROUTER) for r in ROUTERS}
 
 
 def test_digi_xbee_sets_parameters_applied_or_queued(
