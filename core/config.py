@@ -374,6 +374,7 @@ CHECKS: Mapping[str, Check] = {
     "field.min_field_frac": lambda v: None if 0 < v < 1 else "a fraction in (0, 1)",
     "field.marker_id": lambda v: None if 0 <= v <= 49 else "an ArUco 4x4_50 id from 0 to 49",
     "field.marker_mm_per_px": _positive,
+    "field.edge_overhang_mm": _non_negative,
     "field.dock_heading_deg": lambda v: None if -360 <= v <= 360 else "degrees from -360 to 360",
     "robot.port": _non_empty,
     "robot.diameter_mm": _positive,

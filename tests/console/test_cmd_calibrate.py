@@ -16,7 +16,7 @@ from core.calibration import load_profile
 from hardware.sim.soil_image import render_soil
 
 REPO = Path(__file__).resolve().parents[2]
-TABLE2_REL = "../shared/data/table2-gray-vs-moisture.csv"
+TABLE2_REL = "data/table2-gray-vs-moisture.csv"
 
 
 def run_cli(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:
@@ -30,9 +30,25 @@ def run_cli(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:
 
 
 def _table2() -> str:
-    """The shared copy beside the checkout when there is one (the issue's exact command),
-    else the repository's own copy of the same table."""
-    return TABLE2_REL if (REPO / TABLE2_REL).is_file() else "data/table2-gray-vs-moisture.csv"
+    """The paper's Table II as the repository ships it (what the docs tell users to run)."""
+    return TABLE2_REL
+
+
+DOCUMENTED_RUN = re.compile(r"`fieldwatch calibrate (\S+\.csv)`.{0,300}?prints\s+`([^`]+)`", re.S)
+
+
+def test_the_documented_calibration_runs_as_written() -> None:
+    # docs/moisture.md names a file and the equation it gives: both as a user gets them,
+    # from the top of a checkout (no `../shared/...`: users have only the repository).
+    text = (REPO / "docs" / "moisture.md").read_text(encoding="utf-8")
+    runs = [(m.group(1), m.group(2)) for m in DOCUMENTED_RUN.finditer(text)]
+    assert runs, "docs/moisture.md shows no calibrate run"
+    for csv_path, equation in runs:
+        assert (REPO / csv_path).is_file(), csv_path
+        assert not csv_path.startswith(".."), csv_path
+        out = run_cli("calibrate", csv_path)
+        assert out.returncode == 0, out.stderr
+        assert f"# {equation}" in out.stdout.splitlines()
 
 
 def test_table2_chooses_order_2_and_prints_the_papers_coefficients(tmp_path: Path) -> None:

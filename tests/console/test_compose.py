@@ -257,3 +257,18 @@ divider = 2.0
     assert reading["sensor_v"] == pytest.approx(2.0 * pin, abs=1e-3)
     assert reading["state"] == "ok" and reading["vwc_pct"] is not None
     assert stats is not None and stats.bad_lines == 0
+
+
+@pytest.mark.parametrize("overhang", [0.0, 12.5])
+def test_the_configs_edge_overhang_builds_the_map(tmp_path: Path, overhang: float) -> None:
+    path = _config(tmp_path)
+    text = path.read_text().replace(
+        "dock_mm = [1000.0, 1450.0]", f"dock_mm = [1000.0, 1450.0]\nedge_overhang_mm = {overhang}"
+    )
+    path.write_text(text)
+    system = build_from_config(load_config(path), store=False, speed=20.0)
+    try:
+        clearance = system.engine.field_map.clearance
+        assert clearance is not None and clearance.edge_overhang_mm == overhang
+    finally:
+        asyncio.run(system.close())
