@@ -97,6 +97,8 @@ class _Sub:
     """An inspection was dispatched automatically in the current dry spell."""
     raised_by: float | None = None
     """The sensor VWC that raised the pending inspection."""
+    alarmed: bool = False
+    """The sensor read dry when the pending inspection was asked for (else it is a check)."""
     last: InspectionResult | None = None
 
 
@@ -843,8 +845,10 @@ class Engine:
                 continue
             fresh.append(sid)
         for sid in wanted:
-            if self._subs[sid].raised_by is None:
-                self._subs[sid].raised_by = self._subs[sid].tracker.vwc_pct
+            sub = self._subs[sid]
+            if sub.raised_by is None:
+                sub.raised_by = sub.tracker.vwc_pct
+            sub.alarmed = sub.alarmed or sub.tracker.state == "dry"
         if fresh:
             waiting = next(
                 (self._missions[i] for i in self._queue if self._missions[i].kind == "inspect"),
@@ -1357,9 +1361,11 @@ class Engine:
             sensor_vwc_pct=sub.raised_by if sub.raised_by is not None else sub.tracker.vwc_pct,
             time_s=self._clock.now(),
             cut_short=cut_short,
+            alarmed=sub.alarmed,
         )
         m.done_subfields.add(sid)
         sub.raised_by = None
+        sub.alarmed = False
         sub.last = result
         self._history.append(result)
         if result.verdict == "false-alarm":

@@ -14,7 +14,7 @@ from core.errors import PlanError
 from core.grid import Cell, FieldMap, Pose, Subfield
 from core.motion import Command, Forward, Rotate, normalize_deg, path_to_commands
 
-Verdict = Literal["confirmed", "false-alarm", "incomplete"]
+Verdict = Literal["confirmed", "false-alarm", "ok", "incomplete"]
 
 # A pose this close to its cell's centre counts as on it: no correcting move first.
 ON_CENTRE_MM = 5.0
@@ -327,10 +327,12 @@ def judge(
     sensor_vwc_pct: float | None,
     time_s: float,
     cut_short: str | None = None,
+    alarmed: bool = True,
 ) -> InspectionResult:
-    """The verdict: `confirmed` when the mean VWC is under the alarm threshold, else
-    `false-alarm`; `incomplete` when a frame failed, nothing could be measured, or the
-    inspection was cut short (`cut_short` says why)."""
+    """The verdict: `confirmed` when the mean VWC is under the alarm threshold; else
+    `false-alarm` when the sensor had read dry (`alarmed`), `ok` when it had not (an
+    operator's check of a healthy subfield); `incomplete` when a frame failed, nothing
+    could be measured, or the inspection was cut short (`cut_short` says why)."""
     vwcs = np.asarray([v.vwc_pct for v in values if v.vwc_pct is not None], dtype=float)
     stats: tuple[float | None, float | None, float | None] = (None, None, None)
     if vwcs.size:
@@ -350,7 +352,7 @@ def judge(
     elif stats[0] is not None and stats[0] < threshold_pct:
         verdict = "confirmed"
     else:
-        verdict = "false-alarm"
+        verdict = "false-alarm" if alarmed else "ok"
     return InspectionResult(
         mission=mission,
         subfield=subfield,

@@ -38,12 +38,12 @@ from core.paths import DB_NAME, FRAMES_DIR
 from core.sensors import AlarmChange, SensorReading
 
 MissionState = Literal["queued", "running", "done", "aborted", "failed", "interrupted"]
-Verdict = Literal["confirmed", "false-alarm", "incomplete"]
+Verdict = Literal["confirmed", "false-alarm", "ok", "incomplete"]
 
 READING_STATES: tuple[str, ...] = ("ok", "dry", "stale", "fault", "unknown")
 MISSION_STATES: tuple[str, ...] = ("queued", "running", "done", "aborted", "failed", "interrupted")
 FINAL_MISSION_STATES: frozenset[str] = frozenset({"done", "aborted", "failed", "interrupted"})
-VERDICTS: tuple[str, ...] = ("confirmed", "false-alarm", "incomplete")
+VERDICTS: tuple[str, ...] = ("confirmed", "false-alarm", "ok", "incomplete")
 
 
 class StoreError(FieldwatchError):
@@ -156,6 +156,34 @@ MIGRATIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "CREATE INDEX events_time ON events (time)",
         ),
     ),
+    (
+        "verdict 'ok': an operator's check of a subfield whose sensor did not read dry",
+        # SQLite cannot change a CHECK in place: the table is rebuilt (foreign keys are off
+        # while migrating, so the viewpoints that reference it stay; checked before commit).
+        (
+            """CREATE TABLE inspections_new (
+                id INTEGER PRIMARY KEY,
+                mission INTEGER REFERENCES missions (id),
+                subfield TEXT NOT NULL,
+                verdict TEXT NOT NULL CHECK (verdict IN
+                    ('confirmed', 'false-alarm', 'ok', 'incomplete')),
+                mean_vwc_pct REAL,
+                min_vwc_pct REAL,
+                max_vwc_pct REAL,
+                sensor_vwc_pct REAL,
+                time REAL NOT NULL,
+                threshold_pct REAL,
+                reason TEXT
+            )""",
+            "INSERT INTO inspections_new (id, mission, subfield, verdict, mean_vwc_pct,"
+            " min_vwc_pct, max_vwc_pct, sensor_vwc_pct, time, threshold_pct, reason)"
+            " SELECT id, mission, subfield, verdict, mean_vwc_pct, min_vwc_pct, max_vwc_pct,"
+            " sensor_vwc_pct, time, threshold_pct, reason FROM inspections",
+            "DROP TABLE inspections",
+            "ALTER TABLE inspections_new RENAME TO inspections",
+            "CREATE INDEX inspections_time ON inspections (time)",
+        ),
+    ),
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)
@@ -178,6 +206,19 @@ def migrate(conn: sqlite3.Connection, target: int = SCHEMA_VERSION) -> int:
     start = _version(conn)
     if start > SCHEMA_VERSION:
         raise _too_new(start)
+    if start >= target:
+        return start
+    # Table rebuilds must not cascade deletes: keys are off while migrating (the pragma is
+    # a no-op inside a transaction, so here), checked before each step commits.
+    keys = int(conn.execute("PRAGMA foreign_keys").fetchone()[0])
+    conn.execute("PRAGMA foreign_keys = OFF")
+    try:
+        return _migrate_steps(conn, target, start)
+    finally:
+        conn.execute(f"PRAGMA foreign_keys = {'ON' if keys else 'OFF'}")
+
+
+def _migrate_steps(conn: sqlite3.Connection, target: int, start: int) -> int:
     while True:
         conn.execute("BEGIN IMMEDIATE")
         # Read again under the write lock: another process may have migrated meanwhile.
@@ -189,6 +230,9 @@ def migrate(conn: sqlite3.Connection, target: int = SCHEMA_VERSION) -> int:
         try:
             for statement in statements:
                 conn.execute(statement)
+            broken = conn.execute("PRAGMA foreign_key_check").fetchall()
+            if broken:
+                raise sqlite3.IntegrityError(f"{len(broken)} rows lost their references")
             # PRAGMA takes no parameters; the value is an int we computed.
             conn.execute(f"PRAGMA user_version = {version + 1}")
             conn.execute("COMMIT")

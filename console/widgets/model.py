@@ -97,7 +97,7 @@ class Inspection:
 
     subfield: str
     verdict: str
-    """`confirmed`, `false-alarm` or `incomplete`."""
+    """`confirmed`, `false-alarm`, `ok` or `incomplete`."""
     mean_vwc_pct: float | None
     time_s: float | None
     mission: int | None = None

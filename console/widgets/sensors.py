@@ -34,7 +34,12 @@ STATE_STYLE = {
     "fault": "bold magenta",
     "unknown": "dim",
 }
-VERDICT_STYLE = {"confirmed": "red", "false-alarm": "green", "incomplete": "yellow"}
+VERDICT_STYLE = {
+    "confirmed": "red",
+    "false-alarm": "green",
+    "ok": "green",
+    "incomplete": "yellow",
+}
 # (key, label, width): fixed widths, so a row is drawn without measuring the others.
 COLUMNS = (
     ("id", "Subfield", 8),

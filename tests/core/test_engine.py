@@ -654,3 +654,19 @@ async def test_quick_and_full_requests_merged_keep_their_own_viewpoint_counts() 
     counts = {e["subfield"]: len(e["viewpoints"]) for e in rig.kinds("inspection")}
     assert counts == {"S4": 1, "S1": 1, "S3": 3}
     await rig.engine.stop()
+
+
+async def test_an_operators_check_of_a_healthy_subfield_is_ok_not_a_false_alarm(
+    tmp_path: Path,
+) -> None:
+    rig = await make_rig(tmp_path)
+    rig.push("S2", 31.0, n=3)  # the sensor reads wet; so does the soil (35 %)
+    await rig.settle()
+    reply = await rig.engine.handle({"id": 1, "cmd": "inspect", "subfield": "S2", "quick": True})
+    assert reply["ok"], reply
+    await wait_for(lambda: bool(rig.kinds("inspection")) and at_dock(rig), rig.clock)
+    assert rig.kinds("inspection")[0]["verdict"] == "ok"
+    snap = rig.engine.snapshot_message()
+    s2 = next(s for s in snap["subfields"] if s["id"] == "S2")
+    assert s2["cooldown_until"] is None  # nothing was wrong: nothing to hold back
+    assert rig.store is not None and rig.store.inspections()[-1].verdict == "ok"

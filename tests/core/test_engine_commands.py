@@ -84,7 +84,8 @@ async def test_history_lists_the_latest_inspections(tmp_path: Path) -> None:
     reply = await rig.engine.handle({"id": 1, "cmd": "history", "limit": 50})
     assert reply["ok"]
     got = [(i["subfield"], i["verdict"]) for i in reply["inspections"]]
-    assert got == [("S1", "confirmed"), ("S4", "false-alarm")]
+    # No sensor read dry: S4's wet soil is a check that came out ok, not a false alarm.
+    assert got == [("S1", "confirmed"), ("S4", "ok")]
     assert all(len(i["viewpoints"]) == 1 and "time" in i for i in reply["inspections"])
     one = await rig.engine.handle({"id": 2, "cmd": "history", "limit": 1})
     assert [i["subfield"] for i in one["inspections"]] == ["S4"]
@@ -99,7 +100,7 @@ async def test_history_lists_the_latest_inspections(tmp_path: Path) -> None:
     assert [(i["subfield"], i["verdict"]) for i in reply["inspections"]] == got
     snap = again.snapshot_message()
     s4 = next(s for s in snap["subfields"] if s["id"] == "S4")
-    assert s4["last_inspection"]["verdict"] == "false-alarm"
+    assert s4["last_inspection"]["verdict"] == "ok"
     await again.stop()
 
 

@@ -146,7 +146,7 @@ async def test_with_a_real_executor_a_trip_still_runs_to_the_end() -> None:
             clock,
         )
         verdicts = {e["subfield"]: e["verdict"] for e in events if e["kind"] == "inspection"}
-        assert verdicts == {"S1": "confirmed", "S4": "false-alarm"}
+        assert verdicts == {"S1": "confirmed", "S4": "ok"}  # asked for, no sensor was dry
         assert robot.cell() == engine.field_map.dock
         assert compute.calls >= 3  # the trip and its legs went through run_compute
     finally:

@@ -186,3 +186,25 @@ def test_processes_opening_a_new_database_at_once_all_succeed(tmp_path: Path) ->
         assert p.returncode == 0, err
     with Store.open(tmp_path) as s:
         assert s.schema_version == SCHEMA_VERSION
+
+
+def test_the_verdict_rebuild_keeps_viewpoints_and_their_cascade(tmp_path: Path) -> None:
+    make_v1(tmp_path)
+    with Store.open(tmp_path) as s:
+        (insp,) = s.inspections()
+        assert insp.verdict == "false-alarm" and len(insp.viewpoints) == 1
+    with sqlite3.connect(str(tmp_path / DB_NAME)) as c:
+        c.execute("PRAGMA foreign_keys = ON")
+        refs = c.execute("PRAGMA foreign_key_list(viewpoints)").fetchall()
+        assert [(r[2], r[6]) for r in refs] == [("inspections", "CASCADE")]
+        c.execute(
+            "INSERT INTO inspections (mission, subfield, verdict, time) VALUES (7, 'S2', 'ok', 9)"
+        )
+        with pytest.raises(sqlite3.IntegrityError):
+            c.execute(
+                "INSERT INTO inspections (mission, subfield, verdict, time)"
+                " VALUES (7, 'S2', 'maybe', 9)"
+            )
+        c.execute("DELETE FROM inspections WHERE id = 1")
+        assert c.execute("SELECT COUNT(*) FROM viewpoints").fetchone()[0] == 0
+        assert [r[1] for r in c.execute("PRAGMA index_list(inspections)")] == ["inspections_time"]
