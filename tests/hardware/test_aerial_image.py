@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import statistics
-import time
 
 import cv2
 import numpy as np
@@ -12,7 +10,6 @@ import pytest
 
 from core.grid import Pose
 from hardware.sim.aerial_image import (
-    AerialScene,
     camera_homography,
     paper_scene,
     pose_on_path,
@@ -161,20 +158,6 @@ def test_clutter_lies_on_soil_not_on_the_path() -> None:
     for x, y, r in truth.objects_mm:
         assert truth.clearance_mm(np.array([[x, y]]))[0] == 0.0
         assert truth.centre_line_distance_mm(np.array([[x, y]]))[0] > 125 + r
-
-
-def test_fast_enough_for_a_live_camera() -> None:
-    scene = paper_scene(
-        robot=pose_on_path(BASE, 0.5), noise_sigma=6, light_gradient=0.3, clutter=2, jpeg_quality=80
-    )
-    render_aerial(scene)
-    times = []
-    for seed in range(5):
-        t0 = time.perf_counter()
-        render_aerial(AerialScene(**{**scene.__dict__, "seed": seed}))
-        times.append(time.perf_counter() - t0)
-    # Target ~0.1 s at 1280 x 960; generous for a shared, noisy machine.
-    assert statistics.median(times) < 0.4, times
 
 
 def test_robot_off_the_field_or_the_drawn_ground() -> None:

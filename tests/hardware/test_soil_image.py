@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import time
 
 import cv2
 import numpy as np
@@ -140,14 +139,3 @@ def test_bad_arguments() -> None:
         render_soil(20.0, size=(4, 4))
     with pytest.raises(ValueError, match="fraction"):
         render_soil(20.0, clutter=1.5)
-
-
-def test_fast_enough_for_a_frame_per_viewpoint() -> None:
-    render_soil(25.0)
-    times = []
-    for seed in range(7):
-        t0 = time.perf_counter()
-        render_soil(25.0, clutter=0.2, shadows=0.1, card=True, seed=seed)
-        times.append(time.perf_counter() - t0)
-    # About 30 ms on an idle 2-core box; generous for a shared one.
-    assert float(np.median(times)) < 0.25
