@@ -263,7 +263,7 @@ async def test_halt_robot_stops_at_once_and_never_raises() -> None:
         n = len(world.firebird.events())
         t0 = time.monotonic()
         assert system.halt_robot() is True
-        assert time.monotonic() - t0 < 0.5
+        assert time.monotonic() - t0 < 1.5  # it waits 0.5 s at most for its thread
         async with asyncio.timeout(WAIT_S):
             while "rx S" not in [e.what for e in world.firebird.events()[n:]]:
                 await asyncio.sleep(0.01)

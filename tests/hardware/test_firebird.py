@@ -470,7 +470,9 @@ def test_estop_while_moving_stops_at_once_and_refuses_until_reset(protocol):
         wall0 = time.monotonic()
         sim_at_estop = twin.sim_s
         driver.estop()
-        assert time.monotonic() - wall0 < 0.1  # straight to the wire, not behind the move
+        # Straight to the wire, not behind the move (which has seconds to go); a bound that
+        # tells the two apart on a loaded box, not a speed target (make bench has that).
+        assert time.monotonic() - wall0 < 0.5
         assert wait_for(lambda: twin.moving is None, 1.0)
         stops = [e for e in twin.events() if e.what.startswith(("stop", "done"))]
         assert stops[-1].sim_s - sim_at_estop < 0.3  # simulated seconds: promptly
