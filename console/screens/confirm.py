@@ -28,8 +28,8 @@ class ConfirmScreen(ModalScreen[bool]):
     """
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("y", "answer(True)", "Yes"),
-        Binding("n", "answer(False)", "No"),
-        Binding("escape", "answer(False)", "Cancel"),
+        Binding("n", "answer(False)", "No", key_display="n/esc"),
+        Binding("escape", "answer(False)", "No", show=False),
         # Only so the footer lists it: the app's priority binding takes Space first.
         Binding("space", "app.estop", "E-STOP", key_display="SPC"),
     ]

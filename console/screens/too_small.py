@@ -41,6 +41,7 @@ class TooSmallScreen(Screen[None]):
 
     def show(self, size: Size) -> None:
         """The terminal's size changed (still too small)."""
-        self._size = size
-        if self.is_mounted:
-            self.query_one("#notice", Static).update(notice_text(size))
+        if size != self._size:
+            self._size = size
+            for notice in self.query("#notice").results(Static):
+                notice.update(notice_text(size))

@@ -13,6 +13,7 @@ from collections import deque
 from collections.abc import Callable
 
 from conftest import PushFeed, SoilCamera, StepRobot, bfs_path, pin_volts, screen_text, small_map
+from test_app_terminal import screen_rows
 from textual.pilot import Pilot
 
 from console.app import ConsoleOptions, FieldwatchApp
@@ -208,3 +209,71 @@ async def test_abort_and_estop_stop_the_robot() -> None:
         await pilot.press("r", "y")
         await until(pilot, lambda: "E-STOPPED" not in rig.robot_text())
         assert not rig.robot.estopped
+
+
+async def test_a_named_subfield_shows_its_name_beside_its_id() -> None:
+    rig = Rig()
+    named = (
+        SensorSpec("S1", "0013A20000000001", name="north bed"),
+        SensorSpec("S2", "0013A20000000002", name="the long south terrace by the pond"),
+    )
+    rig.engine = Engine(
+        rig.fmap,
+        sensors=named,
+        robot=rig.robot,
+        feed=rig.feed,
+        clock=rig.clock,
+        settings=EngineSettings(auto_dispatch=False),
+    )
+    engine = rig.engine
+    app = rig.app = FieldwatchApp(
+        lambda: InProcessClient(engine),
+        ConsoleOptions(target="test field", tick_s=0.02, retry_s=0.05, live_clock=False),
+        engine=engine,
+    )
+    # The engine sends the name in its snapshot, from the sensor's spec.
+    names = {s["id"]: s.get("name") for s in engine.snapshot_message()["subfields"]}
+    assert names == {"S1": "north bed", "S2": "the long south terrace by the pond"}
+    async with app.run_test(size=(80, 24)) as pilot:
+        await until(pilot, lambda: app.connected)
+        rig.read("S1", 31.0)
+        await rig.clock.run_for(1.0)
+        await until(pilot, lambda: "31.0" in "\n".join(screen_rows(app)))
+        lines = screen_rows(app)
+        header = next(line for line in lines if "Subfield" in line)
+        s1 = next(line for line in lines if "S1 north bed" in line)
+        # A name longer than the room is cut, marked with …; the columns stay aligned.
+        s2 = next(line for line in lines if "S2 the long" in line)
+        assert "…" in s2 and "pond" not in s2
+        assert s1.index("31.0") + 4 == header.index("VWC %") + 5
+        assert s1.index(" ok ") == s2.index(" unknown ") == header.index(" State ")
+        # With more room, the whole name.
+        await pilot.resize_terminal(120, 30)
+        whole = "S2 the long south terrace by the pond"
+        await until(pilot, lambda: whole in "\n".join(screen_rows(app)))
+        lines = screen_rows(app)
+        header = next(line for line in lines if "Subfield" in line)
+        s1 = next(line for line in lines if "S1 north bed" in line)
+        assert s1.index(" ok ") == header.index(" State ")
+
+
+async def test_ages_follow_the_engine_clock_however_messages_are_batched() -> None:
+    # A reading, then (engine time 5 s later, no reading) an event of another kind, in
+    # two batches close together: the age shown is the reading's age at the newest
+    # engine time, as a console started now would show it, not its age when it came.
+    rig = Rig()
+    app = rig.app
+    async with app.run_test(size=(80, 24)) as pilot:
+        await until(pilot, lambda: app.connected)
+        await pilot.pause(1.2)  # past the once-a-second refresh the ages once had
+        rig.read("S1", 31.0)
+        await rig.clock.run_for(0.5)
+        await until(pilot, lambda: "31.0" in rig.row("S1"))
+        assert rig.row("S1").split()[4] == "0s"
+        await rig.clock.run_for(4.5)  # the reading was 5 s ago now
+        reply = await rig.engine.handle({"id": 1, "cmd": "auto_dispatch", "on": True})
+        assert reply["ok"]
+        await until(pilot, lambda: "auto on" in rig.robot_text())
+        await pilot.pause(0.1)
+        assert rig.row("S1").split()[4] == "5s"
+        assert "5s" in next(r for r in screen_rows(app) if "S1 " in r)

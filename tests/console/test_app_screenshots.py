@@ -25,7 +25,13 @@ async def test_screenshots_show_each_stage_and_are_reproducible(tmp_path: Path) 
     assert "S2 inspected: confirmed" in verdict and "mission #1 (S2) finished" in verdict
     assert "Inspection history" in history
     assert "false-alarm" in history and "confirmed" in history and "viewpoints" in history
-    # A second run gives the same bytes (checked on the first two to keep the suite quick).
-    again = await take(tmp_path / "b", upto=2)
-    for a, b in zip(first, again, strict=False):
-        assert a.read_bytes() == b.read_bytes(), a.name
+    # A second run gives the same bytes (checked on the first two to keep the suite quick),
+    # however the engine's messages are batched: a console redrawing every 2 ms, as one
+    # does when the machine is so loaded that a virtual second spans several redraws, draws
+    # what one redrawing every 50 ms does. (Ages were once worked out when a batch came,
+    # so a sensor's age in dashboard-inspecting.svg said 0s or 2s by the batching.)
+    for name, tick_s in (("b", 0.05), ("c", 0.002)):
+        again = await take(tmp_path / name, upto=2, tick_s=tick_s)
+        for a, b in zip(first, again, strict=False):
+            assert svg_text(b) == svg_text(a), (a.name, tick_s)
+            assert a.read_bytes() == b.read_bytes(), (a.name, tick_s)
