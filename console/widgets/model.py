@@ -25,7 +25,9 @@ ENDED_MISSION_STATES = frozenset({"finished", "done", "aborted", "failed", "inte
 HISTORY_WINDOW_S = 6 * 3600.0
 """How far back the per-subfield trend reaches (engine time)."""
 HISTORY_STEP_S = 60.0
-"""Readings closer than this to the trend's last point replace it (bounded by time, not rate)."""
+"""A reading at least this long after the trend's last point is a new point, the others are
+not kept (bounded by time, not rate): the engine's rule for the snapshot's history, so a
+console attached later draws the same trend. The current reading is drawn as well."""
 HISTORY_POINTS = int(HISTORY_WINDOW_S / HISTORY_STEP_S) + 1
 LOG_LINES = 500
 
@@ -381,9 +383,7 @@ class ConsoleState:
         view.reading_s = t
         if vwc is not None and t is not None and current:
             history = view.history
-            if history and t - history[-1][0] < HISTORY_STEP_S:
-                history[-1] = (history[-1][0], vwc)
-            else:
+            if not history or t - history[-1][0] >= HISTORY_STEP_S:
                 history.append((t, vwc))
 
     def _on_alarm(self, m: Message, t: float | None) -> None:

@@ -118,25 +118,49 @@ def format_inspection(result: Inspection | None) -> Cell:
     return (f"{result.verdict}{value}", VERDICT_STYLE.get(result.verdict, ""))
 
 
-def trend_end(now_s: float) -> float:
-    """The end of the trend's last bar for engine time `now_s`: the next whole minute.
+def trend_end(t: float) -> float:
+    """The end of a trend's last bar for engine time `t`: the next whole minute.
 
-    Bars then stand on whole minutes, so a trend changes only when a reading comes or a
-    minute passes, and it is the same whenever (and however often) it is drawn."""
-    return math.ceil(now_s / HISTORY_STEP_S) * HISTORY_STEP_S
+    Bars stand on whole minutes, so a trend changes only when a reading comes or a minute
+    passes, and it is the same whenever (and however often) it is drawn."""
+    return math.ceil(t / HISTORY_STEP_S) * HISTORY_STEP_S
+
+
+def _current(view: SubfieldView) -> tuple[float, float] | None:
+    # The reading shown now (ok or dry), when it is newer than the trend's last point.
+    t, v = view.reading_s, view.vwc_pct
+    if t is None or v is None:
+        return None
+    if view.history and t <= view.history[-1][0]:
+        return (t, v) if t == view.history[-1][0] else None
+    return (t, v)
+
+
+def _trend_args(view: SubfieldView, now_s: float | None) -> tuple[object, float | None]:
+    # A live sensor's trend ends with the minute of its reading (the last bar is never
+    # blank while the value beside it is current); a stale, faulty or unknown one's ends
+    # now, its silence showing as blanks at the right.
+    current = _current(view)
+    if current is not None:
+        return current, trend_end(current[0])
+    return None, trend_end(now_s) if now_s is not None else None
 
 
 def trend(view: SubfieldView, now_s: float | None) -> str:
-    """The row's sparkline at engine time `now_s` (pure)."""
-    return sparkline(view.history, trend_end(now_s) if now_s is not None else None)
+    """The row's sparkline at engine time `now_s`: its history and its current reading (pure)."""
+    current, end = _trend_args(view, now_s)
+    history = view.history
+    if current is not None and (not history or current[0] > history[-1][0]):
+        return sparkline([*history, current], end)
+    return sparkline(history, end)
 
 
 def trend_key(view: SubfieldView, now_s: float | None) -> tuple[object, ...]:
-    """Changes whenever `trend(view, now_s)` may: a point added, replaced or dropped, or
-    the last bar's minute passed."""
+    """Changes whenever `trend(view, now_s)` may: a point added or dropped, a new current
+    reading, or (for a sensor without one) the last bar's minute passed."""
     history = view.history
     ends = (history[0], history[-1]) if history else None
-    return (len(history), ends, trend_end(now_s) if now_s is not None else None)
+    return (len(history), ends, *_trend_args(view, now_s))
 
 
 def subfield_label(view: SubfieldView) -> str:

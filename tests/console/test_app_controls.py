@@ -372,7 +372,16 @@ async def test_in_16_colours_the_terminal_palette_is_used_and_states_read_as_wor
             color_system="standard",
             record=True,
         )
-        out.print(app.screen._compositor.render_update(full=True))
+        update = app.screen._compositor.render_update(full=True)
+        # Rich keeps a style's codes on the (shared, cached) style object, made for the first
+        # console that printed it in this process: another test's app, or a screenshot's
+        # truecolor console. Dropped here, so this sees what a 16-colour terminal is sent.
+        for line in update.strips:
+            for strip in line:
+                for segment in strip:
+                    if segment.style is not None:
+                        segment.style._ansi = None
+        out.print(update)
         ansi = out.export_text(styles=True)
         assert "38;5;" not in ansi and "38;2;" not in ansi and "48;5;" not in ansi
         text = screen_text(app)

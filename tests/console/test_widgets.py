@@ -66,6 +66,24 @@ def test_sparkline_with_no_points_is_blank() -> None:
     assert sparkline([], now_s=None, width=7) == " " * 7
 
 
+def test_a_live_sensors_trend_ends_with_its_current_reading_whenever_it_is_drawn() -> None:
+    snap = snapshot()
+    snap["subfields"][0]["history"] = []
+    s = ConsoleState()
+    s.apply(snap)
+    for t in range(0, 60, 10):
+        s.apply(event("reading", t, subfield="S1", vwc_pct=30.0 + t / 10, sensor_v=2.5, state="ok"))
+    s.apply(event("link", 125, link="robot", state="up"))  # engine time moves on, no reading
+    view = s.subfields["S1"]
+    moments = [parse_time(iso(t)) for t in (50, 59, 61, 125)]
+    assert moments[-1] == s.now_s
+    trends = {now: sensor_cells(view, now)[5][0] for now in moments}
+    # The last bar holds the value shown beside it, drawn at any moment (a fresh start
+    # draws what a console that has been running draws); no blank column at the right.
+    assert len(set(trends.values())) == 1, trends
+    assert next(iter(trends.values()))[-1] != " "
+
+
 # -- small formatters --------------------------------------------------------------------
 
 
