@@ -2,14 +2,16 @@
 
 `render_map(...).plain` is what `fieldwatch map` and `fieldwatch plan` print; the
 console's map widget shows the styled text. Characters: `.` navigable, `#` not
-navigable, `1`..`9`, `a`..`z` a subfield's soil, `*` path, `R` the robot (an arrow
-for its heading with `arrows=True`).
+navigable, `1`..`9`, `a`..`z` a subfield's soil, `*` the planned path, `+` the part of it
+driven, `!` a pinch point (the path too narrow for the robot, `FieldMap.pinch_points`),
+`R` the robot (an arrow for its heading with `arrows=True`).
 
 Big grids are shrunk to fit `max_size` by an integer factor f: each character
 stands for an f x f block of cells. A block is `.` when any of its cells is navigable
 (the robot's corridor is often a cell or two wide: shrunk away it would leave an
 operator no way to see where the robot can go), else shows the subfield that holds
-more than half of it, else `#`; path marks, viewpoints and the robot survive shrinking.
+more than half of it, else `#`; path marks, pinch points, viewpoints and the robot survive
+shrinking.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from collections.abc import Iterable, Mapping, Sequence
 import numpy as np
 from rich.text import Text
 
-from core.grid import Cell, FieldMap, Pose, soil_char
+from core.grid import Cell, FieldMap, Pinch, Pose, soil_char
 
 STATE_STYLES: Mapping[str, str] = {
     "ok": "bold white on dark_green",
@@ -37,6 +39,10 @@ _BLOCKED = "grey30"
 _VIEWPOINT = "bold bright_blue"
 _PATH = "bold yellow"
 _DRIVEN = "bold cyan"
+_PINCH = "bold white on red3"
+PATH_CHAR = "*"
+DRIVEN_CHAR = "+"
+PINCH_CHAR = "!"
 _ROBOT = "bold white on blue"
 
 # Heading sectors of 45 degrees, starting at +x and turning left (counter-clockwise).
@@ -84,11 +90,12 @@ def render_map(
     max_size: tuple[int, int] | None = None,
     legend: bool = True,
     arrows: bool = False,
+    pinches: Sequence[Pinch] | None = None,
 ) -> Text:
     """The map as Rich text, shrunk to fit `max_size` (columns, rows) when given.
 
-    `robot` defaults to the map's own robot pose; `states` maps subfield ids to
-    `ok`, `dry`, `stale`, `fault` or `unknown` (the default).
+    `robot` defaults to the map's own robot pose, `pinches` to its pinch points; `states`
+    maps subfield ids to `ok`, `dry`, `stale`, `fault` or `unknown` (the default).
     """
     shape = fmap.shape
     f = _shrink_factor(shape, max_size)
@@ -109,6 +116,8 @@ def render_map(
         return _blocks(_mask(cells, shape), f, False).any(axis=2)
 
     on_path, on_driven, on_view = any_of(path), any_of(driven), any_of(viewpoints)
+    pinch_list = fmap.pinch_points if pinches is None else pinches
+    on_pinch = any_of([fmap.cell_at_mm(p.x_mm, p.y_mm) for p in pinch_list])
     pose = robot if robot is not None else fmap.robot
     robot_block = None
     if pose is not None:
@@ -121,15 +130,18 @@ def render_map(
     chars[navigable] = "."
     for k in np.unique(soil_label[soil_label > 0]):
         chars[soil_label == k] = soil_char(int(k))
-    chars[on_path | on_driven] = "*"
+    chars[on_pinch] = PINCH_CHAR
+    chars[on_path] = PATH_CHAR
+    chars[on_driven] = DRIVEN_CHAR
 
-    styles: list[str] = [_BLOCKED, _NAVIGABLE, _VIEWPOINT, _PATH, _DRIVEN, _ROBOT]
+    styles: list[str] = [_BLOCKED, _NAVIGABLE, _VIEWPOINT, _PATH, _DRIVEN, _ROBOT, _PINCH]
     code = np.where(navigable, 1, 0)
     for k, sub in enumerate(fmap.subfields, start=1):
         style = STATE_STYLES.get(states.get(sub.id, "unknown"), STATE_STYLES["unknown"])
         styles.append(style)
         code = np.where(soil_label == k, len(styles) - 1, code)
     code = np.where(on_view & navigable, 2, code)
+    code = np.where(on_pinch, 6, code)
     code = np.where(on_path, 3, code)
     code = np.where(on_driven, 4, code)
     if robot_block is not None and pose is not None:
@@ -146,24 +158,28 @@ def render_map(
             text.stylize(styles[int(row_code[a])], start + a, start + b)
         text.append("\n")
     if legend:
-        text.append_text(_legend(fmap, states, f, arrows))
+        text.append_text(_legend(fmap, states, f, arrows, bool(on_pinch.any())))
     else:
         text.rstrip()
     return text
 
 
-def _legend(fmap: FieldMap, states: Mapping[str, str], f: int, arrows: bool) -> Text:
+def _legend(fmap: FieldMap, states: Mapping[str, str], f: int, arrows: bool, pinch: bool) -> Text:
     legend = Text()
     legend.append(".", _NAVIGABLE)
     legend.append(" navigable  ")
     legend.append("#", _BLOCKED)
     legend.append(" blocked  ")
-    legend.append("*", _PATH)
+    legend.append(PATH_CHAR, _PATH)
     legend.append(" path  ")
-    legend.append("*", _DRIVEN)
+    legend.append(DRIVEN_CHAR, _DRIVEN)
     legend.append(" driven  ")
     legend.append("↑" if arrows else "R", _ROBOT)
     legend.append(" robot")
+    if pinch:
+        legend.append("  ")
+        legend.append(PINCH_CHAR, _PINCH)
+        legend.append(" too narrow")
     if f > 1:
         legend.append(f"  (1 char = {f}x{f} cells of {fmap.cell_mm:g} mm)")
     if fmap.subfields:

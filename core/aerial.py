@@ -9,8 +9,9 @@ import cv2
 import numpy as np
 
 from core.errors import FieldNotFoundError, InputError
-from core.grid import Cell, FieldMap, Pose, Subfield
+from core.grid import Cell, Clearance, FieldMap, Pose, Subfield
 from core.marker import find_robot
+from core.pinch import find_pinch_points
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,13 @@ class AerialParams:
     """The robot's ArUco id (DICT_4X4_50); None takes the largest marker seen."""
     marker_mm_per_px: float = 2.0
     """Resolution of the rectified image the marker is looked for in."""
+    edge_overhang_mm: float | None = None
+    """How far beyond the field's edge the ground is ground the robot may cover: the tape.
+
+    The footprint plus `clearance_mm` must stay within it, so the footprint itself may
+    overhang the edge by this less the clearance. None: the tape's width as measured in
+    the photo; 0: the field's edge is a wall (the footprint keeps the clearance inside).
+    """
 
 
 @dataclass(frozen=True)
@@ -70,6 +78,10 @@ class AerialAnalysis:
     """3x3 matrix taking source image pixels to field millimetres."""
     robot_source: str | None = None
     """Where `map.robot` comes from: `marker`, `dock` (configured, no marker seen) or None."""
+    tape_mm: float | None = None
+    """The tape's width as measured in the photo (None when it could not be measured)."""
+    edge_overhang_mm: float = 0.0
+    """The edge overhang the map was built with (`AerialParams.edge_overhang_mm`, resolved)."""
 
 
 # The field is looked for on a copy whose long side is about this many pixels.
@@ -106,6 +118,11 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
 
     field_px = (min(size[0], round(w_mm / mpp)), min(size[1], round(h_mm / mpp)))
     white, threshold = path_mask(rectified, params, field_px)
+    small_corners = (corners + 0.5) / scale - 0.5
+    tape_mm = measure_tape_mm(small_value, small_corners, params.field_mm)
+    overhang = params.edge_overhang_mm
+    if overhang is None:
+        overhang = tape_mm if tape_mm is not None else 0.0
 
     robot = _find_robot_pose(image, corners, params)
     source = "marker" if robot is not None else None
@@ -120,7 +137,7 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
         white[field_px[1] :, :] = 0
         white[:, field_px[0] :] = 0
 
-    clearance = clearance_px(white)
+    clearance = clearance_px(white, math.floor(overhang / mpp + 1e-6), field_px)
     navigable = navigable_cells(white, params, (rows, cols), clearance)
     free_fine = centre_may_stand(clearance, params)
     if stand is not None:
@@ -131,6 +148,13 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
             navigable[here] = True
     soil, subfields = find_subfields(white, navigable, params, field_px)
     dock = _dock(navigable, params)
+    layer = Clearance(
+        mm=np.maximum(clearance - 0.5, 0.0).astype(np.float32) * np.float32(mpp),
+        mm_per_px=float(mpp),
+        robot_mm=float(params.robot_mm),
+        clearance_mm=float(params.clearance_mm),
+        edge_overhang_mm=float(overhang),
+    )
     if robot is None and params.dock_mm is not None:
         robot = Pose(params.dock_mm[0], params.dock_mm[1], params.dock_heading_deg)
         source = "dock"
@@ -145,12 +169,18 @@ def analyse_field(image_bgr: np.ndarray, params: AerialParams = AerialParams()) 
         corners_px=corners,
         free_fine=free_fine,
         fine_mm_per_px=float(mpp),
+        clearance=layer,
+        pinch_points=find_pinch_points(
+            navigable, layer, float(params.cell_mm), (float(w_mm), float(h_mm))
+        ),
     )
     homography = cv2.getPerspectiveTransform(
         corners.astype(np.float32),
         np.array([[0, 0], [w_mm, 0], [w_mm, h_mm], [0, h_mm]], np.float32),
     )
-    return AerialAnalysis(fmap, rectified, white, threshold, homography, source)
+    return AerialAnalysis(
+        fmap, rectified, white, threshold, homography, source, tape_mm, float(overhang)
+    )
 
 
 def _check_params(p: AerialParams) -> None:
@@ -179,6 +209,10 @@ def _check_params(p: AerialParams) -> None:
         raise InputError(f"min field fraction must be within 0..1, got {p.min_field_frac:g}")
     if not p.marker_mm_per_px > 0:
         raise InputError(f"marker mm per pixel must be positive, got {p.marker_mm_per_px:g}")
+    if p.edge_overhang_mm is not None and not (
+        p.edge_overhang_mm >= 0 and math.isfinite(p.edge_overhang_mm)
+    ):
+        raise InputError(f"edge overhang must not be negative, got {p.edge_overhang_mm:g} mm")
     if (w / p.mm_per_px) * (h / p.mm_per_px) > 64e6:
         raise InputError(f"{p.mm_per_px:g} mm per pixel is too fine for a {w:g} x {h:g} mm field")
 
@@ -525,13 +559,24 @@ def _cell_centres_px(shape: tuple[int, int], cell_px: float) -> tuple[np.ndarray
     return np.meshgrid(xs, ys)
 
 
-def clearance_px(white: np.ndarray) -> np.ndarray:
+def clearance_px(
+    white: np.ndarray, band_px: int = 0, field_px: tuple[int, int] | None = None
+) -> np.ndarray:
     """float32 distance (pixels, centre to centre) from each pixel to the nearest non-path one.
 
-    Beyond the image counts as not path.
+    Beyond the image counts as not path, except a band `band_px` wide all round the field
+    (its first `field_px` (width, height) pixels): the tape, which the robot may overhang.
     """
-    padded = cv2.copyMakeBorder(white, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    return cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    pad = 1 + max(0, band_px)
+    padded = cv2.copyMakeBorder(white, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    if band_px > 0:
+        fw, fh = field_px if field_px is not None else (white.shape[1], white.shape[0])
+        inner = padded[pad : pad + fh, pad : pad + fw].copy()
+        b = band_px
+        padded[pad - b : pad + fh + b, pad - b : pad + fw + b] = 255
+        padded[pad : pad + fh, pad : pad + fw] = inner
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return dist[pad:-pad, pad:-pad]
 
 
 def centre_may_stand(clearance: np.ndarray, params: AerialParams) -> np.ndarray:
@@ -659,6 +704,78 @@ def _reading_order(
         else:
             lines.append([k])
     return [k for line in lines for k in sorted(line, key=lambda k: centroid[k][1])]
+
+
+# Tape profiles: this far out from the field's edge, in steps of this, per side this many.
+_TAPE_SEARCH_MM = 200.0
+_TAPE_STEP_MM = 0.5
+_TAPE_PROFILES = 64
+
+
+def measure_tape_mm(
+    value: np.ndarray, corners: np.ndarray, field_mm: tuple[float, float]
+) -> float | None:
+    """The width of the dark tape outside the field's edge, in field mm (None: not seen).
+
+    `value` is the photo's brightest channel and `corners` the field's inner corners in
+    its pixels (top-left first, clockwise). Along each side, brightness profiles run out
+    from the inner edge through the tape onto the ground beyond; the tape's outer edge is
+    where a profile crosses halfway between the tape and the ground, as the inner edge
+    was found. Each side's width is the median over its profiles (clutter against the
+    tape widens a few), and the narrowest side's is the tape's.
+    """
+    w, h = field_mm
+    rect = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
+    to_px = cv2.getPerspectiveTransform(rect, np.asarray(corners, np.float32))
+    s = np.arange(0.0, _TAPE_SEARCH_MM + 1e-9, _TAPE_STEP_MM)
+    u = np.linspace(0.1, 0.9, _TAPE_PROFILES)
+    sides = (
+        (np.stack([u * w, 0 * u], 1), (0.0, -1.0)),
+        (np.stack([0 * u + w, u * h], 1), (1.0, 0.0)),
+        (np.stack([u * w, 0 * u + h], 1), (0.0, 1.0)),
+        (np.stack([0 * u, u * h], 1), (-1.0, 0.0)),
+    )
+    img = value.astype(np.float32)
+    widths = []
+    for base, out in sides:
+        pts = base[:, None, :] + s[None, :, None] * np.array(out)[None, None, :]
+        px = cv2.perspectiveTransform(pts.reshape(-1, 1, 2), to_px).reshape(len(u), len(s), 2)
+        prof = cv2.remap(
+            img,
+            px[..., 0].astype(np.float32),
+            px[..., 1].astype(np.float32),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=-1.0,
+        )
+        side = _tape_widths(prof)
+        if len(side) >= _TAPE_PROFILES // 4:
+            widths.append(float(np.median(side)))
+    return min(widths) if widths else None
+
+
+def _tape_widths(prof: np.ndarray) -> np.ndarray:
+    """Where each profile (tape first, from the field's edge at 0) turns bright again, mm."""
+    lo = np.percentile(prof, 10, axis=1)
+    hi = np.percentile(prof, 90, axis=1)
+    mid = (lo + hi) / 2.0
+    below = prof < mid[:, None]
+    seen = np.maximum.accumulate(below, axis=1)
+    crossing = seen & ~below
+    j = np.argmax(crossing, axis=1)
+    start = np.argmax(below, axis=1)
+    ok = (
+        crossing.any(axis=1)
+        & (hi - lo >= _MIN_CONTRAST)
+        & (start * _TAPE_STEP_MM <= 10.0)
+        & (prof.min(axis=1) >= 0.0)
+        & (j > 0)
+    )
+    rows = np.flatnonzero(ok)
+    j = j[rows]
+    v0, v1 = prof[rows, j - 1], prof[rows, j]
+    frac = (mid[rows] - v0) / np.maximum(v1 - v0, 1e-6)
+    return (j - 1 + np.clip(frac, 0.0, 1.0)) * _TAPE_STEP_MM
 
 
 def _find_robot_pose(image: np.ndarray, corners: np.ndarray, params: AerialParams) -> Pose | None:

@@ -403,6 +403,7 @@ CHECKS: Mapping[str, Check] = {
     "sensors.table": _table,
     "sensors.min_plausible_v": _non_negative,
     "sensors.max_plausible_v": _positive,
+    "sensors.name": _non_empty,
     "alarm.threshold_pct": _percent,
     "alarm.hysteresis_pct": _non_negative,
     "alarm.debounce": lambda v: None if v >= 1 else "an integer of 1 or more",
@@ -585,6 +586,7 @@ def _parse(doc: dict[str, Any], base: Path) -> Config:
     sensors: list[SensorSpec] = []
     seen_sub: dict[str, int] = {}
     seen_node: dict[tuple[str, str], int] = {}
+    seen_name: dict[str, int] = {}
     for i, table in enumerate(raw_sensors):
         key = f"sensors[{i}]"
         spec_s, _ = _build(
@@ -620,6 +622,21 @@ def _parse(doc: dict[str, Any], base: Path) -> Config:
                 spec_s.channel,
                 f"a node and channel not already used by sensors[{seen_node[ident]}]",
             )
+        if spec_s.position_mm is not None:
+            w, h = params.field_mm
+            x, y = spec_s.position_mm
+            if not (0 <= x <= w and 0 <= y <= h):
+                raise _wrong(
+                    f"{key}.position_mm", [x, y], f"a point inside the field (0..{w:g}, 0..{h:g})"
+                )
+        if spec_s.name is not None and spec_s.name in seen_name:
+            raise _wrong(
+                f"{key}.name",
+                spec_s.name,
+                f"a name not already given by sensors[{seen_name[spec_s.name]}]",
+            )
+        if spec_s.name is not None:
+            seen_name[spec_s.name] = i
         seen_sub[spec_s.subfield] = i
         seen_node[ident] = i
         sensors.append(spec_s)

@@ -40,6 +40,39 @@ class Subfield:
 
 
 @dataclass(frozen=True)
+class Pinch:
+    """A narrowest point of the path between two parts of the map the robot cannot join."""
+
+    x_mm: float
+    y_mm: float
+    width_mm: float
+    """Width of free ground there (the path, plus the tape the robot may overhang)."""
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """How far the robot's centre is from anything it may not cover, at every fine pixel.
+
+    The float layer `FieldMap.free_fine` was thresholded from: twice a pixel's value is the
+    width of free ground across it where it lies on the middle of a passage.
+    """
+
+    mm: np.ndarray
+    """(H, W) float32 at `mm_per_px`: distance from the pixel's centre to the nearest ground
+    the footprint may not touch (soil, clutter, beyond the tape it may overhang), in mm."""
+    mm_per_px: float
+    robot_mm: float
+    clearance_mm: float
+    edge_overhang_mm: float = 0.0
+    """How far beyond the field's edge the ground counted as free here (the tape)."""
+
+    @property
+    def needed_mm(self) -> float:
+        """The free width the robot needs: its footprint and the clearance on both sides."""
+        return self.robot_mm + 2.0 * self.clearance_mm
+
+
+@dataclass(frozen=True)
 class FieldMap:
     """Everything planning needs to know about the field, and nothing about images."""
 
@@ -66,6 +99,10 @@ class FieldMap:
     [j, j + 1) x [i, i + 1) times `fine_mm_per_px`. None when unknown (maps read from JSON)."""
     fine_mm_per_px: float | None = None
     """Side of one `free_fine` pixel in field millimetres."""
+    clearance: Clearance | None = None
+    """The free-space distances `free_fine` comes from (None for maps read from JSON)."""
+    pinch_points: tuple[Pinch, ...] = ()
+    """Where the path is too narrow for the robot between parts of the map it cannot join."""
 
     @property
     def fine_per_cell(self) -> float | None:
@@ -188,6 +225,10 @@ def field_map_to_dict(fmap: FieldMap) -> dict:
         "dock": list(fmap.dock) if fmap.dock is not None else None,
         "sensors": {k: [int(v[0]), int(v[1])] for k, v in fmap.sensors.items()},
         "corners_px": corners,
+        "pinch_points": [
+            {"x_mm": round(p.x_mm, 1), "y_mm": round(p.y_mm, 1), "width_mm": round(p.width_mm, 1)}
+            for p in fmap.pinch_points
+        ],
     }
 
 
@@ -257,4 +298,8 @@ def field_map_from_dict(d: dict) -> FieldMap:
         dock=_cell(d["dock"]) if d.get("dock") is not None else None,
         corners_px=np.asarray(corners, dtype=np.float64) if corners is not None else None,
         sensors=sensors,
+        pinch_points=tuple(
+            Pinch(float(p["x_mm"]), float(p["y_mm"]), float(p["width_mm"]))
+            for p in d.get("pinch_points") or ()
+        ),
     )

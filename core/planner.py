@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import PlanError
-from core.grid import Cell, FieldMap
+from core.grid import Cell, Clearance, FieldMap, Pinch
 from core.motion import Command, path_to_commands
 
 # Direction k is (dr, dc); orthogonal first. Bit 0 of a cell's BFS state byte means
@@ -40,6 +40,56 @@ _DIRS: tuple[tuple[int, int], ...] = (
 # Below this many frontier cells one batched step (fewer numpy calls) beats a step
 # per direction; above it the per-direction steps avoid a de-duplication pass.
 _SMALL_FRONTIER = 512
+
+
+class UnreachableError(PlanError):
+    """A goal no route from the start reaches; `pinch` says where the way is too narrow."""
+
+    def __init__(
+        self,
+        what: str,
+        start: Cell,
+        pinch: Pinch | None = None,
+        clearance: Clearance | None = None,
+        cell_mm: float = 0.0,
+        field_mm: tuple[float, float] | None = None,
+    ) -> None:
+        self.what, self.start, self.pinch = what, start, pinch
+        self.clearance, self.cell_mm, self.field_mm = clearance, cell_mm, field_mm
+        super().__init__(self.describe())
+
+    def describe(self, *, options: bool = False) -> str:
+        """The message; with `options` the robot's settings named as command-line options."""
+        from core.pinch import unreachable_reason  # it searches with this module
+
+        head = f"{self.what} cannot be reached from start {_fmt(self.start)}"
+        if self.clearance is None:
+            return head
+        why = unreachable_reason(
+            self.pinch, self.clearance, self.cell_mm, options=options, field_mm=self.field_mm
+        )
+        return f"{head}: {why}"
+
+
+def _unreachable(
+    fmap: FieldMap,
+    what: str,
+    start: Cell,
+    from_start: np.ndarray,
+    goals: Sequence[Cell],
+    connectivity: int,
+) -> UnreachableError:
+    """The error for goals not reached from `start`, saying where the path is too narrow."""
+    from core.pinch import narrowest_between
+
+    if fmap.clearance is None or fmap.clearance.mm.shape != getattr(fmap.free_fine, "shape", None):
+        return UnreachableError(what, start)
+    grid = _as_grid(fmap.navigable)
+    goals = [g for g in goals if _in_bounds(grid, g)]
+    pinch = narrowest_between(
+        grid, fmap.clearance, fmap.cell_mm, from_start >= 0, goals, connectivity, fmap.field_mm
+    )
+    return UnreachableError(what, start, pinch, fmap.clearance, fmap.cell_mm, fmap.field_mm)
 
 
 def _check_connectivity(connectivity: int) -> int:
@@ -851,7 +901,7 @@ def plan(
     snapped_from: Cell | None = None
     subfield: str | None = None
     if isinstance(goal, str):
-        subfield, target = _subfield_goal(fmap, goal, start, from_start)
+        subfield, target = _subfield_goal(fmap, goal, start, from_start, connectivity)
     else:
         target = _check_cell(grid, goal, "goal")
         if snap and (not grid[target] or from_start[target] < 0):
@@ -861,6 +911,9 @@ def plan(
             snapped_from, target = target, near
         else:
             target = _check_free(grid, target, "goal")
+        if from_start[target] < 0:
+            what = f"goal {_fmt(target)}"
+            raise _unreachable(fmap, what, start, from_start, [target], connectivity)
     grid_path = _path_from_field(grid, start, target, from_start, connectivity, start_heading_deg)
     path = (
         smooth_path(grid_path, grid, fine=fmap.free_fine, fine_per_cell=fmap.fine_per_cell)
@@ -882,7 +935,7 @@ def plan(
 
 
 def _subfield_goal(
-    fmap: FieldMap, goal: str, start: Cell, from_start: np.ndarray
+    fmap: FieldMap, goal: str, start: Cell, from_start: np.ndarray, connectivity: int = 8
 ) -> tuple[str, Cell]:
     sid = goal.strip().upper()
     try:
@@ -902,5 +955,6 @@ def _subfield_goal(
     if best is None:
         if not sub.viewpoints:
             raise PlanError(f"subfield {sid} has no viewpoint on the navigable grid")
-        raise PlanError(f"subfield {sid} cannot be reached from start {_fmt(start)}")
+        views = [(int(v[0]), int(v[1])) for v in sub.viewpoints]
+        raise _unreachable(fmap, f"subfield {sid}", start, from_start, views, connectivity)
     return sid, best

@@ -50,6 +50,10 @@ class SensorSpec:
     min_plausible_v: float = 0.2
     max_plausible_v: float = 4.9
     """Sensor volts outside [min, max] mean unplugged or shorted: a fault, never 'dry'."""
+    position_mm: tuple[float, float] | None = None
+    """Where the sensor is buried, (x, y) in field mm; the map checks it lies in `subfield`."""
+    name: str | None = None
+    """A name for the sensor's subfield (`"north bed"`), shown beside its id."""
 
 
 @dataclass(frozen=True)

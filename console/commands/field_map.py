@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -14,9 +15,11 @@ from rich.console import Console
 from console.maprender import render_map
 from console.output import print_json
 from core.aerial import AerialAnalysis, AerialParams, analyse_field
+from core.config import load_config
 from core.errors import InputError
 from core.grid import FieldMap, field_map_to_dict
 from core.imageio import read_image
+from core.sensor_map import SensorPlace, match_sensors, sensor_cells
 
 
 def positive_number(text: str) -> float:
@@ -27,6 +30,17 @@ def positive_number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
+
+
+def non_negative(text: str) -> float:
+    """An argparse type: a finite number of zero or more."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number of 0 or more")
     return value
 
 
@@ -78,31 +92,30 @@ def point_mm(text: str) -> tuple[float, float]:
 
 def add_aerial_options(p: argparse.ArgumentParser) -> None:
     """The aerial pipeline's options, shared by `fieldwatch map` and `fieldwatch plan`."""
-    d = AerialParams()
     p.add_argument("image", metavar="IMAGE", help="aerial photo of the taped field")
     p.add_argument(
         "--field-mm",
         type=field_size,
-        default=d.field_mm,
+        default=None,
         metavar="WxH",
         help="inner size of the taped field in mm (default 2000x1600)",
     )
     p.add_argument(
         "--cell-mm",
         type=positive_number,
-        default=d.cell_mm,
+        default=None,
         help="grid cell side in mm (default 50)",
     )
     p.add_argument(
         "--robot-mm",
         type=positive_number,
-        default=d.robot_mm,
+        default=None,
         help="robot footprint diameter in mm (default 160)",
     )
     p.add_argument(
         "--min-white",
         type=_fraction,
-        default=d.min_white,
+        default=None,
         help="path fraction a navigable cell needs (default 0.5)",
     )
     p.add_argument(
@@ -115,13 +128,13 @@ def add_aerial_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--mm-per-px",
         type=positive_number,
-        default=d.mm_per_px,
+        default=None,
         help="resolution of the rectified field image (default 5)",
     )
     p.add_argument(
         "--clearance-mm",
         type=float,
-        default=d.clearance_mm,
+        default=None,
         help="extra margin between robot and soil in mm (default 5)",
     )
     p.add_argument(
@@ -131,20 +144,39 @@ def add_aerial_options(p: argparse.ArgumentParser) -> None:
         metavar="X,Y",
         help="robot dock in field mm, its pose when no marker is seen",
     )
-
-
-def params_from_args(args: argparse.Namespace) -> AerialParams:
-    """The AerialParams the shared aerial options ask for."""
-    return AerialParams(
-        field_mm=args.field_mm,
-        cell_mm=args.cell_mm,
-        robot_mm=args.robot_mm,
-        min_white=args.min_white,
-        threshold=args.threshold,
-        mm_per_px=args.mm_per_px,
-        clearance_mm=args.clearance_mm,
-        dock_mm=args.dock,
+    p.add_argument(
+        "--edge-overhang-mm",
+        type=non_negative,
+        default=None,
+        metavar="MM",
+        help="how far beyond the field's edge the robot's footprint plus clearance may reach "
+        "onto the tape (default: the tape's width measured in the photo; 0: the edge is a wall)",
     )
+
+
+_OPTION_FIELDS = {
+    "field_mm": "field_mm",
+    "cell_mm": "cell_mm",
+    "robot_mm": "robot_mm",
+    "min_white": "min_white",
+    "threshold": "threshold",
+    "mm_per_px": "mm_per_px",
+    "clearance_mm": "clearance_mm",
+    "dock": "dock_mm",
+    "edge_overhang_mm": "edge_overhang_mm",
+}
+"""Shared aerial option (argparse dest) -> the AerialParams field it sets."""
+
+
+def params_from_args(args: argparse.Namespace, base: AerialParams | None = None) -> AerialParams:
+    """The AerialParams the shared aerial options ask for: `base` (the defaults, or a
+    config's [field]) with every option given on the command line in its place."""
+    given = {
+        field: getattr(args, dest)
+        for dest, field in _OPTION_FIELDS.items()
+        if getattr(args, dest, None) is not None
+    }
+    return dataclasses.replace(base or AerialParams(), **given)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -161,6 +193,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="write what the map was built from: the photo with the field outlined, "
         "the rectified field and its path mask (PNG files in DIR)",
+    )
+    p.add_argument(
+        "--config",
+        metavar="F",
+        default=None,
+        help="a fieldwatch config: its [field] settings are the defaults (options given here "
+        "win), and its [[sensors]] are listed with the subfield each lies in",
     )
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(run=run)
@@ -216,20 +255,79 @@ def summary(fmap: FieldMap, robot_source: str | None) -> str:
     return "\n".join(lines)
 
 
+def edge_lines(analysis: AerialAnalysis) -> list[str]:
+    """The tape measured, the overhang used, and every pinch point with its width."""
+    fmap = analysis.map
+    tape = "not measured" if analysis.tape_mm is None else f"{analysis.tape_mm:.0f} mm wide"
+    lines = [f"tape: {tape}; edge overhang {analysis.edge_overhang_mm:.0f} mm"]
+    need = fmap.clearance.needed_mm if fmap.clearance is not None else None
+    for p in fmap.pinch_points:
+        cell = fmap.cell_at_mm(p.x_mm, p.y_mm)
+        lines.append(
+            f"pinch point: {p.width_mm:.0f} mm wide at ({p.x_mm:.0f}, {p.y_mm:.0f}) mm, "
+            f"cell ({cell[0]}, {cell[1]})"
+            + (f"; the robot needs {need:.0f} mm" if need is not None else "")
+        )
+    return lines
+
+
+def sensor_lines(places: tuple[SensorPlace, ...]) -> list[str]:
+    """One line per configured sensor: node, channel -> subfield, name, position."""
+    lines = ["sensors:"]
+    for p in places:
+        name = f' "{p.spec.name}"' if p.spec.name else ""
+        if p.spec.position_mm is None:
+            where = "position not given"
+        else:
+            x, y = p.spec.position_mm
+            where = f"at ({x:g}, {y:g}) mm, cell ({p.cell[0]}, {p.cell[1]})"  # type: ignore[index]
+        lines.append(f"  {p.spec.node} {p.spec.channel} -> {p.spec.subfield}{name}  {where}")
+    return lines
+
+
+def sensor_document(places: tuple[SensorPlace, ...]) -> list[dict]:
+    """The `sensor_map` list of `map --json`."""
+    return [
+        {
+            "sensor": p.index,
+            "node": p.spec.node,
+            "channel": p.spec.channel,
+            "subfield": p.spec.subfield,
+            "name": p.spec.name,
+            "position_mm": list(p.spec.position_mm) if p.spec.position_mm else None,
+            "cell": list(p.cell) if p.cell is not None else None,
+        }
+        for p in places
+    ]
+
+
 def run(args: argparse.Namespace) -> int:
-    params = params_from_args(args)
+    config = load_config(args.config) if args.config is not None else None
+    params = params_from_args(args, config.field.params if config else None)
     image = read_image(args.image)
     analysis = analyse_field(image, params)
     fmap = analysis.map
+    places = match_sensors(fmap, config.sensors) if config else ()
+    fmap = dataclasses.replace(fmap, sensors={**fmap.sensors, **sensor_cells(places)})
     if args.save_images is not None:
         save_images(args.save_images, image, analysis)
     if args.json:
-        print_json(field_map_to_dict(fmap))
+        doc = field_map_to_dict(fmap)
+        doc["tape_mm"] = None if analysis.tape_mm is None else round(analysis.tape_mm, 1)
+        doc["edge_overhang_mm"] = round(analysis.edge_overhang_mm, 1)
+        if fmap.clearance is not None:
+            doc["robot_needs_mm"] = fmap.clearance.needed_mm
+        if config is not None:
+            doc["sensor_map"] = sensor_document(places)
+        print_json(doc)
         return 0
     text = render_map(fmap)
     if sys.stdout.isatty():
         Console(highlight=False).print(text)
     else:
         sys.stdout.write(text.plain + "\n")
-    sys.stdout.write(summary(fmap, analysis.robot_source) + "\n")
+    lines = [summary(fmap, analysis.robot_source), *edge_lines(analysis)]
+    if config is not None:
+        lines += sensor_lines(places)
+    sys.stdout.write("\n".join(lines) + "\n")
     return 0

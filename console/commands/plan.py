@@ -18,7 +18,7 @@ from core.errors import PlanError
 from core.grid import Cell, FieldMap
 from core.imageio import read_image
 from core.motion import Rotate, command_to_dict
-from core.planner import Plan, plan, trace
+from core.planner import Plan, UnreachableError, plan, trace
 
 _CELL = re.compile(r"^\s*(-?\d+)\s*,\s*(-?\d+)\s*$")
 _SUBFIELD = re.compile(r"^[sS](\d+)$")
@@ -154,16 +154,20 @@ def run(args: argparse.Namespace) -> int:
         start = args.start
     if args.heading is not None:
         heading = args.heading
-    result = plan(
-        fmap,
-        start,
-        args.goal,
-        start_heading_deg=heading,
-        connectivity=args.connectivity,
-        smooth=args.smooth,
-        snap=args.snap,
-        max_leg_mm=args.max_leg_mm,
-    )
+    try:
+        result = plan(
+            fmap,
+            start,
+            args.goal,
+            start_heading_deg=heading,
+            connectivity=args.connectivity,
+            smooth=args.smooth,
+            snap=args.snap,
+            max_leg_mm=args.max_leg_mm,
+        )
+    except UnreachableError as exc:
+        # Where the path is too narrow, named in this command's own options.
+        raise PlanError(exc.describe(options=True)) from None
     if args.json:
         doc = plan_document(result, fmap, start, heading, source, args)
         doc["from_moved_from"] = list(moved_from) if moved_from else None

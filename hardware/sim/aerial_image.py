@@ -5,11 +5,14 @@ field, origin at the inner top-left corner of the tape. It is drawn top-down on 
 canvas, then projected into a pinhole camera by the plane's homography, lit
 unevenly, blurred, made noisy and JPEG-compressed.
 
-The default scene is the paper's study field: 2000 x 1600 mm inside black tape, a
-rhombus path 250 mm wide joining the edge midpoints, five subfields of soil. The
-rhombus's centre line turns `vertex_inset_mm` inside each edge midpoint, so the
-path still meets the tape there (splitting the corner subfields) while the robot
-can drive round the whole loop.
+The default scene is the paper's study field as the paper lays it out: 2000 x 1600 mm
+inside black tape 50 mm wide, a rhombus path 250 mm wide whose centre line joins the
+edge midpoints, five subfields of soil. At each vertex the path meets the tape, so the
+corner subfields are split from each other; a robot gets round the loop only by
+overhanging the field's edge onto the tape (`AerialParams.edge_overhang_mm`).
+`vertex_inset_mm` turns the centre line that far inside each midpoint instead, and
+`narrowings` close the path in to a chosen width at chosen places (soil discs on both
+sides), with the narrowest point and its width as ground truth.
 """
 
 from __future__ import annotations
@@ -33,8 +36,11 @@ class AerialScene:
     """(width, height) of the field inside the tape."""
     path_mm: float = 250.0
     """Width of the rhombus path."""
-    vertex_inset_mm: float = 100.0
-    """How far inside each edge midpoint the path's centre line turns (< path_mm / 2)."""
+    vertex_inset_mm: float = 0.0
+    """How far inside each edge midpoint the path's centre line turns (0: on it, the paper's)."""
+    narrowings: tuple[tuple[float, float], ...] = ()
+    """(fraction round the loop as in `pose_on_path`, width mm): there two soil discs close
+    the path in from both sides, leaving exactly `width` between them across the path."""
     tape_mm: float = 50.0
     margin_mm: float = 700.0
     """Ground drawn around the tape; the camera sees replicated ground beyond it."""
@@ -98,6 +104,12 @@ class AerialTruth:
     """The subfields in reading order: top-left, top-right, centre, bottom-left, bottom-right."""
     objects_mm: tuple[tuple[float, float, float], ...] = field(default=())
     """(x, y, radius) of clutter lying on the soil inside the field."""
+    tape_mm: float = 50.0
+    """Width of the tape outside the field's edge."""
+    narrowings_mm: tuple[tuple[float, float, float], ...] = field(default=())
+    """(x, y, width) of each narrowing: its narrowest point on the centre line, the gap there."""
+    narrow_discs_mm: tuple[tuple[float, float, float], ...] = field(default=())
+    """(x, y, radius) of the soil discs that make the narrowings."""
 
     @property
     def px_to_mm(self) -> np.ndarray:
@@ -112,19 +124,31 @@ class AerialTruth:
         p = np.asarray(xy_mm, np.float64).reshape(-1, 2)
         w, h = self.field_mm
         inside = (p[:, 0] > 0) & (p[:, 0] < w) & (p[:, 1] > 0) & (p[:, 1] < h)
-        return inside & (self.centre_line_distance_mm(p) < self.path_mm / 2.0)
+        on = inside & (self.centre_line_distance_mm(p) < self.path_mm / 2.0)
+        return on & (self._disc_distance(p) >= 0.0)
+
+    def _disc_distance(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance of each point to the nearest narrowing disc (< 0 inside; inf: none)."""
+        out = np.full(len(p), np.inf)
+        for x, y, r in self.narrow_discs_mm:
+            out = np.minimum(out, np.hypot(p[:, 0] - x, p[:, 1] - y) - r)
+        return out
 
     def path_mask(self, mm_per_px: float) -> np.ndarray:
         """bool raster of the true path; pixel (i, j) is centred at ((j, i) + 0.5) * mm_per_px."""
         return self._on_path(self._grid(mm_per_px)).reshape(self._shape(mm_per_px))
 
-    def clearance_mm(self, xy_mm: np.ndarray, step_mm: float = 1.0) -> np.ndarray:
+    def clearance_mm(
+        self, xy_mm: np.ndarray, step_mm: float = 1.0, overhang_mm: float = 0.0
+    ) -> np.ndarray:
         """Distance of each (x, y) point to the nearest point that is not path (0 off the path).
 
-        Not path is outside the field or farther than path_mm / 2 from the centre line.
-        The path's edge is sampled every `step_mm` along each segment's offset lines and
-        round ends, keeping the samples no other segment covers (1 mm spacing puts the
-        error far below 0.01 mm at the distances that matter).
+        Not path is soil (farther than path_mm / 2 from the centre line, or in a narrowing's
+        disc) and what lies beyond the field's edge, or with `overhang_mm` (at most the
+        tape's width: the tape is ground) beyond that much past it. The soil's edge is
+        sampled every `step_mm` along each segment's offset lines, round ends and the
+        narrowings' discs, keeping the samples inside the field that no other part of the
+        path covers (1 mm spacing puts the error far below 0.01 mm where it matters).
         """
         p = np.asarray(xy_mm, np.float64).reshape(-1, 2)
         w, h = self.field_mm
@@ -139,8 +163,19 @@ class AerialTruth:
             edge += [a + t * d + r * n, a + t * d - r * n]
             phi = np.arange(0.0, 2 * math.pi, step_mm / r)[:, None]
             edge.append(a + r * np.hstack([np.cos(phi), np.sin(phi)]))
+        for x, y, rd in self.narrow_discs_mm:
+            phi = np.arange(0.0, 2 * math.pi, step_mm / rd)[:, None]
+            edge.append(np.array([x, y]) + rd * np.hstack([np.cos(phi), np.sin(phi)]))
         samples = np.vstack(edge)
-        samples = samples[_polyline_distance(samples, line) > r - 1e-6]
+        in_field = (
+            (samples[:, 0] >= -1e-6)
+            & (samples[:, 0] <= w + 1e-6)
+            & (samples[:, 1] >= -1e-6)
+            & (samples[:, 1] <= h + 1e-6)
+        )
+        disc = self._disc_distance(samples)
+        soil = (_polyline_distance(samples, line) > r - 1e-6) | (disc <= 1e-6)
+        samples = samples[in_field & soil & (disc >= -1e-6)]
         s2 = (samples**2).sum(axis=1)
         on_path = self._on_path(p)
         clearance = np.zeros(len(p))
@@ -151,7 +186,7 @@ class AerialTruth:
             d2 = (chunk**2).sum(axis=1)[:, None] + s2[None, :] - 2.0 * chunk @ samples.T
             to_soil[k : k + 512] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
         to_edge = np.min(np.stack([p[:, 0], w - p[:, 0], p[:, 1], h - p[:, 1]]), axis=0)
-        clearance[on_path] = np.minimum(to_soil, to_edge)
+        clearance[on_path] = np.minimum(to_soil, to_edge + overhang_mm)
         return clearance
 
     def soil_labels(self, mm_per_px: float) -> np.ndarray:
@@ -217,6 +252,34 @@ def pose_on_path(scene: AerialScene, fraction: float) -> Pose:
     p = line[k] + seg[k] * (start / lengths[k])
     heading = math.degrees(math.atan2(-seg[k][1], seg[k][0]))
     return Pose(float(p[0]), float(p[1]), heading)
+
+
+# Radius of the soil discs that narrow the path (big: the gap closes in gently on each side).
+NARROW_DISC_MM = 150.0
+
+
+def narrowing_points(scene: AerialScene) -> list[tuple[float, float, float]]:
+    """(x, y, width) of each of the scene's narrowings: its narrowest point, the gap there."""
+    out = []
+    for fraction, width in scene.narrowings:
+        pose = pose_on_path(scene, fraction)
+        out.append((pose.x_mm, pose.y_mm, float(width)))
+    return out
+
+
+def narrow_discs(scene: AerialScene) -> list[tuple[float, float, float]]:
+    """(x, y, radius) of the soil discs that close the path in at each narrowing."""
+    out = []
+    for fraction, width in scene.narrowings:
+        pose = pose_on_path(scene, fraction)
+        h = math.radians(pose.heading_deg)
+        nx, ny = math.sin(h), math.cos(h)  # across the path (the heading turned right)
+        reach = width / 2.0 + NARROW_DISC_MM
+        for side in (1.0, -1.0):
+            out.append(
+                (pose.x_mm + side * reach * nx, pose.y_mm + side * reach * ny, NARROW_DISC_MM)
+            )
+    return out
 
 
 def camera_homography(scene: AerialScene) -> np.ndarray:
@@ -313,6 +376,8 @@ def _texture_gain(scene: AerialScene, rng: np.random.Generator, line: np.ndarray
     amp.rect(-t, -t, w + t, h + t, (_TEXTURE_AMPLITUDE["tape"],))
     amp.rect(0, 0, w, h, (_TEXTURE_AMPLITUDE["soil"],))
     _draw_path(amp, scene, line, (_TEXTURE_AMPLITUDE["path"],))
+    for x, y, r in narrow_discs(scene):
+        amp.disc((x, y), r, (_TEXTURE_AMPLITUDE["soil"],))
     rows, cols = amp.img.shape
     step = _TEXTURE_GRAIN_MM / _TEXTURE_MM_PER_PX
     noise = rng.standard_normal((max(2, int(rows / step)), max(2, int(cols / step))))
@@ -435,6 +500,8 @@ def render_aerial(scene: AerialScene) -> tuple[np.ndarray, AerialTruth]:
     canvas.rect(0, 0, w, h, scene.soil_bgr)
     line = centre_line(scene)
     _draw_path(canvas, scene, line, scene.path_bgr)
+    for x, y, r in narrow_discs(scene):
+        canvas.disc((x, y), r, scene.soil_bgr)
     # The path's round ends poke into the tape at the edge midpoints: tape goes over them.
     for x0, y0, x1, y1 in (
         (-t, -t, w + t, 0),
@@ -476,6 +543,9 @@ def render_aerial(scene: AerialScene) -> tuple[np.ndarray, AerialTruth]:
         robot=scene.robot,
         robot_mm=float(scene.robot_mm),
         objects_mm=tuple(on_soil),
+        tape_mm=float(t),
+        narrowings_mm=tuple(narrowing_points(scene)),
+        narrow_discs_mm=tuple(narrow_discs(scene)),
     )
     return photo, truth
 

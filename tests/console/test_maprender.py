@@ -106,10 +106,11 @@ def test_styles_follow_subfield_states() -> None:
     assert any(str(s.style) == STATE_STYLES["unknown"] for s in unknown.spans)
 
 
-def test_viewpoints_and_driven_are_styled_not_lettered() -> None:
+def test_viewpoints_are_styled_and_driven_has_its_own_character() -> None:
     fmap = make_map()
     text = render_map(fmap, viewpoints=[(1, 4)], driven=[(1, 0)], path=[(1, 1)], legend=False)
-    assert text.plain.split("\n")[1] == "**...."
+    # The driven part of a path and the rest of it differ without colour too.
+    assert text.plain.split("\n")[1] == "+*...."
     row = len("11111.") + 1
 
     def style_at(offset: int) -> str:

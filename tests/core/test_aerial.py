@@ -93,6 +93,13 @@ def _cell_centres_mm(fmap: FieldMap, cells: np.ndarray) -> np.ndarray:
     return np.stack([(cells[:, 1] + 0.5) * fmap.cell_mm, (cells[:, 0] + 0.5) * fmap.cell_mm], 1)
 
 
+def on_ground(truth: AerialTruth, xy_mm: np.ndarray) -> np.ndarray:
+    """True clearance of each point to what the robot may not cover: soil, and beyond the
+    tape. The map's default edge overhang is the tape's measured width, so the footprint
+    may reach onto the tape (the paper's path meets it at every vertex)."""
+    return truth.clearance_mm(xy_mm, overhang_mm=truth.tape_mm)
+
+
 def test_corners_within_a_pixel_of_truth(case: tuple[str, FieldMap, AerialTruth]) -> None:
     _name, fmap, truth = case
     assert fmap.corners_px is not None
@@ -127,9 +134,9 @@ def test_no_navigable_cell_lets_the_robot_touch_soil(
         assert fmap.robot is not None
         free[fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)] = False
         where = np.array([[truth.robot.x_mm, truth.robot.y_mm]])
-        assert truth.clearance_mm(where)[0] >= truth.robot_mm / 2
+        assert on_ground(truth, where)[0] >= truth.robot_mm / 2
     cells = np.argwhere(free)
-    clearance = truth.clearance_mm(_cell_centres_mm(fmap, cells))
+    clearance = on_ground(truth, _cell_centres_mm(fmap, cells))
     # 1 mm: the edge of the true path is sampled every millimetre.
     worst = cells[np.argmin(clearance)]
     assert clearance.min() >= truth.robot_mm / 2 - 1.0, (worst, clearance.min())
@@ -139,7 +146,7 @@ def test_most_of_the_true_corridor_is_navigable(case: tuple[str, FieldMap, Aeria
     _name, fmap, truth = case
     rows, cols = fmap.shape
     every = np.argwhere(np.ones((rows, cols), bool))
-    clearance = truth.clearance_mm(_cell_centres_mm(fmap, every)).reshape(rows, cols)
+    clearance = on_ground(truth, _cell_centres_mm(fmap, every)).reshape(rows, cols)
     roomy = clearance >= truth.robot_mm / 2 + 10.0  # clearly room for the robot
     assert roomy.sum() > 100
     assert (fmap.navigable & roomy).sum() >= 0.95 * roomy.sum()
@@ -189,12 +196,13 @@ def test_the_robot_does_not_block_planning_where_it_stands(name: str) -> None:
 
 
 def test_robot_on_a_cell_corner_next_to_the_tape_can_start_a_plan() -> None:
-    # Near the bottom vertex the robot is 90 mm from the tape (room enough), but the
-    # centre of the cell it stands in is only 75 mm from it: too close for a footprint.
+    # Near the bottom vertex of a rhombus turned 100 mm inside the edge, with the edge a
+    # wall (no overhang), the robot is 90 mm from the tape (room enough), but the centre
+    # of the cell it stands in is only 75 mm from it: too close for a footprint.
     pose = Pose(1010.0, 1510.0, 90.0)
-    image, truth = render_aerial(paper_scene(robot=pose, zoom=0.6))
+    image, truth = render_aerial(paper_scene(robot=pose, zoom=0.6, vertex_inset_mm=100.0))
     assert truth.clearance_mm(np.array([[pose.x_mm, pose.y_mm]]))[0] >= 80
-    fmap = build_field_map(image)
+    fmap = build_field_map(image, AerialParams(edge_overhang_mm=0.0))
     cell = fmap.cell_at_mm(pose.x_mm, pose.y_mm)
     assert truth.clearance_mm(_cell_centres_mm(fmap, np.array([cell])))[0] < 80
     assert fmap.navigable[cell]
@@ -246,7 +254,7 @@ def test_other_field_size_cell_size_and_resolution() -> None:
     assert np.linalg.norm(fmap.corners_px - truth.corners_px, axis=1).max() < 1.0
     assert len(fmap.subfields) == 5
     cells = np.argwhere(fmap.navigable)
-    assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= 79.0
+    assert on_ground(truth, _cell_centres_mm(fmap, cells)).min() >= 79.0
 
 
 def test_grey_and_bgra_images_are_accepted() -> None:
@@ -343,7 +351,7 @@ def test_fine_cells_keep_the_footprint_on_path(cell_mm: float, mm_per_px: float)
     fmap = build_field_map(image, AerialParams(cell_mm=cell_mm, mm_per_px=mm_per_px))
     cells = np.argwhere(fmap.navigable)
     assert len(cells) > 400
-    assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
+    assert on_ground(truth, _cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
     labels = components(fmap.navigable)
     assert all(any(labels[v] == labels[fmap.dock] for v in s.viewpoints) for s in fmap.subfields)
 
@@ -379,7 +387,7 @@ def test_field_found_in_hard_conditions(overrides: dict) -> None:
         found, true = fmap.soil == k, true_labels == k
         assert (found & true).sum() / (found | true).sum() > 0.9
     cells = np.argwhere(fmap.navigable)
-    assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
+    assert on_ground(truth, _cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
 
 
 @settings(max_examples=10)
@@ -393,7 +401,11 @@ def test_field_found_in_hard_conditions(overrides: dict) -> None:
     jpeg=st.sampled_from([None, 40, 70, 95]),
     clutter=st.integers(0, 4),
     seed=st.integers(0, 10**6),
-    robot_at=st.one_of(st.none(), st.floats(0, 1)),
+    # On the centre line but not at a vertex, where it runs onto the tape (a robot driving
+    # round a vertex overhangs the tape off the line: test_aerial_overhang.py).
+    robot_at=st.one_of(
+        st.none(), st.floats(0, 1).filter(lambda f: abs(4 * f - round(4 * f)) > 0.12)
+    ),
 )
 def test_any_camera_and_light(
     zoom: float,
@@ -434,4 +446,4 @@ def test_any_camera_and_light(
         )
         free[fmap.cell_at_mm(fmap.robot.x_mm, fmap.robot.y_mm)] = False
     cells = np.argwhere(free)
-    assert truth.clearance_mm(_cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0
+    assert on_ground(truth, _cell_centres_mm(fmap, cells)).min() >= truth.robot_mm / 2 - 1.0

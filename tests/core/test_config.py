@@ -162,7 +162,9 @@ def test_the_simulated_default_survives_a_round_trip_through_toml(tmp_path: Path
         "field": {**params, "camera": sim.field.camera},
         "robot": {"port": sim.robot.port, **dataclasses.asdict(sim.robot.spec)},
         "network": {k: v for k, v in dataclasses.asdict(sim.network).items() if v is not None},
-        "sensors": [dataclasses.asdict(s) for s in sim.sensors],
+        "sensors": [
+            {k: v for k, v in dataclasses.asdict(s).items() if v is not None} for s in sim.sensors
+        ],
         "alarm": dataclasses.asdict(sim.alarm),
         "moisture": {k: v for k, v in dataclasses.asdict(sim.moisture).items() if v is not None},
         "dispatch": dataclasses.asdict(sim.dispatch),

@@ -63,11 +63,17 @@ def scene(request: pytest.FixtureRequest) -> tuple[str, FieldMap, AerialTruth]:
     return request.param, build_field_map(image, AerialParams(**params_kw)), truth
 
 
+def on_ground(truth: AerialTruth, xy_mm: np.ndarray) -> np.ndarray:
+    """True clearance to what the robot may not cover: soil, and beyond the tape (the map's
+    default edge overhang is the tape's measured width: the footprint may reach onto it)."""
+    return truth.clearance_mm(xy_mm, overhang_mm=truth.tape_mm)
+
+
 def worst_clearance(fmap: FieldMap, truth: AerialTruth, path) -> tuple[float, float]:
     """True clearance along the path: the least over its long legs, and over its grid steps."""
     long_min, step_min = math.inf, math.inf
     for a, b in itertools.pairwise(path):
-        c = float(truth.clearance_mm(segment_points(fmap, [a, b])).min())
+        c = float(on_ground(truth, segment_points(fmap, [a, b])).min())
         if max(abs(a[0] - b[0]), abs(a[1] - b[1])) > 1:
             long_min = min(long_min, c)
         else:
@@ -121,7 +127,7 @@ def test_the_map_keeps_its_fine_layer(scene) -> None:
     if truth.robot is not None:
         far = np.hypot(pts[:, 0] - truth.robot.x_mm, pts[:, 1] - truth.robot.y_mm)
         pts = pts[far > truth.robot_mm]
-    clearance = truth.clearance_mm(pts)
+    clearance = on_ground(truth, pts)
     assert clearance.min() >= truth.robot_mm / 2 - TRUTH_TOL_MM, clearance.min()
     # And it is not empty where the corridor is: the true band of centres is mostly there.
     assert fmap.free_fine.mean() > 0.02

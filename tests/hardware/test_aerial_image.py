@@ -29,6 +29,10 @@ def test_paper_scene_is_the_study_field() -> None:
     assert BASE.field_mm == (2000.0, 1600.0)
     assert BASE.path_mm == 250.0
     assert BASE.distance_mm == 8000.0
+    assert BASE.tape_mm == 50.0
+    # The rhombus joins the edge midpoints, as the paper lays it out.
+    _image, truth = render_aerial(BASE)
+    assert truth.centre_line_mm.tolist() == [[1000, 0], [2000, 800], [1000, 1600], [0, 800]]
     assert paper_scene(noise_sigma=3.0).noise_sigma == 3.0
     with pytest.raises(TypeError):
         paper_scene(no_such_field=1)
@@ -100,10 +104,17 @@ def test_pixels_show_tape_path_and_soil_where_the_truth_says() -> None:
 
 def test_truth_clearance_is_exact_at_known_points() -> None:
     _image, truth = render_aerial(BASE)
-    # On the centre line mid-segment: the half width. At the top vertex: 100 mm to the tape.
+    # On the centre line mid-segment: the half width. Below the top vertex, on its axis:
+    # the tape above (or its far side, 50 mm further, where the robot may overhang it)
+    # and the corner of the centre bed below, where the path's inner edges meet
+    # 125 / sin(atan(1000 / 800)) = 160.08 mm under the edge.
+    apex = 125.0 * math.hypot(1000.0, 800.0) / 1000.0
     mid = (truth.centre_line_mm[0] + truth.centre_line_mm[1]) / 2
-    pts = np.array([mid, truth.centre_line_mm[0], [1000.0, 800.0], [10.0, 10.0]])
-    assert truth.clearance_mm(pts) == pytest.approx([125.0, 100.0, 0.0, 0.0], abs=0.01)
+    pts = np.array([mid, [1000.0, 40.0], [1000.0, 100.0], [1000.0, 800.0], [10.0, 10.0]])
+    assert truth.clearance_mm(pts) == pytest.approx([125.0, 40.0, apex - 100.0, 0.0, 0.0], abs=0.01)
+    assert truth.clearance_mm(pts, overhang_mm=50.0) == pytest.approx(
+        [125.0, 90.0, apex - 100.0, 0.0, 0.0], abs=0.01
+    )
     # 50 mm off the centre line, mid-segment, inwards: 75 mm left.
     d = truth.centre_line_mm[1] - truth.centre_line_mm[0]
     n = np.array([-d[1], d[0]]) / np.linalg.norm(d)
@@ -149,7 +160,9 @@ def test_pose_on_path_runs_along_the_centre_line() -> None:
         step = math.degrees(math.atan2(-(ahead.y_mm - pose.y_mm), ahead.x_mm - pose.x_mm))
         if abs(ahead.heading_deg - pose.heading_deg) < 1e-9:  # same segment
             assert step == pytest.approx(pose.heading_deg, abs=1e-6)
-    assert pose_on_path(BASE, 0.0) == Pose(1000.0, 100.0, pytest.approx(-37.875, abs=0.01))
+    assert pose_on_path(BASE, 0.0) == Pose(1000.0, 0.0, pytest.approx(-38.660, abs=0.01))
+    inset = paper_scene(vertex_inset_mm=100.0)
+    assert pose_on_path(inset, 0.0) == Pose(1000.0, 100.0, pytest.approx(-37.875, abs=0.01))
 
 
 def test_clutter_lies_on_soil_not_on_the_path() -> None:
@@ -168,3 +181,32 @@ def test_robot_off_the_field_or_the_drawn_ground() -> None:
         assert np.array_equal(image, plain)  # nothing of it is in view
     image, _truth = render_aerial(paper_scene(robot=Pose(-300.0, 800.0, 0.0)))
     assert not np.array_equal(image, plain)  # on the ground beside the field: drawn
+
+
+def test_narrowings_close_the_path_to_their_width() -> None:
+    scene = paper_scene(narrowings=((0.125, 140.0), (0.625, 100.0)))
+    image, truth = render_aerial(scene)
+    assert [n[2] for n in truth.narrowings_mm] == [140.0, 100.0]
+    for x, y, width in truth.narrowings_mm:
+        # On the centre line, half the width to the discs on either side; it is the
+        # narrowest place: a little way along the path in both directions it is wider.
+        assert truth.centre_line_distance_mm(np.array([[x, y]]))[0] < 1e-9
+        assert truth.clearance_mm(np.array([[x, y]]))[0] == pytest.approx(width / 2, abs=0.01)
+        pose = pose_on_path(scene, 0.125 if width == 140.0 else 0.625)
+        h = math.radians(pose.heading_deg)
+        for along in (-40.0, 40.0):
+            p = np.array([[x + along * math.cos(h), y - along * math.sin(h)]])
+            assert truth.clearance_mm(p)[0] > width / 2 + 1.0
+    # The photo shows soil where the discs cover what was path: 20 mm past the gap's edge.
+    x, y, _r = truth.narrow_discs_mm[0]
+    px_, py_, width = truth.narrowings_mm[0]
+    u = np.array([x - px_, y - py_]) / math.hypot(x - px_, y - py_)
+    inside = np.array([[px_, py_]]) + (width / 2 + 20.0) * u
+    plain_image, plain_truth = render_aerial(paper_scene())
+    assert plain_truth.clearance_mm(inside)[0] > 0 and truth.clearance_mm(inside)[0] == 0
+    c, rr = to_px(truth.mm_to_px, inside)[0].round().astype(int)
+    assert image[rr, c].mean() < plain_image[rr, c].mean() - 40
+    # Soil labels: the discs belong to the bed beside them, never to the path.
+    labels = truth.soil_labels(5.0)
+    for x, y, _r in truth.narrow_discs_mm:
+        assert labels[int(y // 5), int(x // 5)] > 0
