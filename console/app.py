@@ -424,7 +424,8 @@ class FieldwatchApp(App[int]):
         if action == "dock":
             # The engine refuses it mid-mission: a trip returns to the dock when it ends.
             busy = state.mission is not None or robot in MOVING_STATES
-            return True if live and robot not in STOPPED_STATES and not busy else None
+            away = not state.at_dock()
+            return True if live and robot not in STOPPED_STATES and away and not busy else None
         if action == "refresh_map":
             # The engine refuses it mid-mission: a trip plans on the map it started with.
             busy = state.mission is not None or robot in MOVING_STATES

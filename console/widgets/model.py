@@ -240,6 +240,11 @@ class ConsoleState:
     def dry_subfields(self) -> list[str]:
         return [s.id for s in self.subfields.values() if s.state == "dry"]
 
+    def at_dock(self) -> bool:
+        """The robot is on the map's dock cell."""
+        dock = _cell((self.map or {}).get("dock"))
+        return dock is not None and self.robot.cell == dock
+
     def states(self) -> dict[str, str]:
         return {s.id: s.state for s in self.subfields.values()}
 
@@ -454,7 +459,8 @@ class ConsoleState:
             return
         reason = f": {mission.reason}" if mission.reason and state != "queued" else ""
         level = {"aborted": "warn", "failed": "error", "interrupted": "warn"}.get(state, "info")
-        legs = f", {mission.legs} legs" if state == "started" and mission.legs else ""
+        n = mission.legs
+        legs = f", {n} leg{'' if n == 1 else 's'}" if state == "started" and n else ""
         self._log(t, f"mission #{mid} ({names}) {state}{legs}{reason}", level)
 
     def _on_robot(self, m: Message, t: float | None) -> None:

@@ -75,26 +75,33 @@ def key_state(app: FieldwatchApp, key: str) -> str | None:
     return ("grey" if keys[0].has_class("-disabled") else "on") if keys else None
 
 
+async def leave_the_dock(rig: Rig, pilot: Pilot) -> tuple[int, int]:
+    """An inspection of S2, aborted on the way: the robot stops away from the dock."""
+    await pilot.press("down", "i")
+    await until(pilot, lambda: rig.engine.robot_state != "idle")
+    await until(pilot, lambda: key_state(rig.app, "b") == "grey")  # a trip returns by itself
+    await rig.clock.run_for(2.0)
+    await pilot.press("a", "y")
+    await until(pilot, lambda: any("aborted" in line for line in rig.log()))
+    await until(pilot, lambda: rig.engine.robot_state == "idle")
+    away = rig.robot_cell()
+    assert away is not None and away != DOCK
+    await until(pilot, lambda: key_state(rig.app, "b") == "on")
+    return away
+
+
 async def test_b_asks_then_sends_the_robot_back_to_the_dock() -> None:
     rig = Rig()
     app = rig.app
     async with app.run_test(size=(80, 24)) as pilot:
         await until(pilot, lambda: app.connected)
-        await until(pilot, lambda: key_state(app, "b") == "on")
+        # At the dock already: nothing to do.
+        await until(pilot, lambda: key_state(app, "b") == "grey")
+        assert "Return to dock" not in [c.title for c in app.get_system_commands(app.screen)]
+        away = await leave_the_dock(rig, pilot)
         assert "Return to dock" in [c.title for c in app.get_system_commands(app.screen)]
-        # Away from the dock: an inspection of S2, aborted on the way.
-        await pilot.press("down", "i")
-        await until(pilot, lambda: rig.engine.robot_state != "idle")
-        await until(pilot, lambda: key_state(app, "b") == "grey")  # a trip returns by itself
-        await rig.clock.run_for(2.0)
-        await pilot.press("a", "y")
-        await until(pilot, lambda: any("aborted" in line for line in rig.log()))
-        await until(pilot, lambda: rig.engine.robot_state == "idle")
-        away = rig.robot_cell()
-        assert away is not None and away != DOCK
 
         # `b` asks first; `n` sends nothing.
-        await until(pilot, lambda: key_state(app, "b") == "on")
         await pilot.press("b")
         await until(pilot, lambda: isinstance(app.screen, ConfirmScreen))
         assert "Send the robot back to the dock?" in "\n".join(screen_rows(app))
@@ -125,7 +132,7 @@ async def test_the_palette_sends_the_robot_home_with_the_same_question() -> None
     app = rig.app
     async with app.run_test(size=(100, 30)) as pilot:
         await until(pilot, lambda: app.connected)
-        await until(pilot, lambda: key_state(app, "b") == "on")
+        await leave_the_dock(rig, pilot)
         await pilot.press("ctrl+p")
         await pilot.pause()
         await pilot.press(*"return to dock")
@@ -134,6 +141,7 @@ async def test_the_palette_sends_the_robot_home_with_the_same_question() -> None
         await until(pilot, lambda: isinstance(app.screen, ConfirmScreen))
         await pilot.press("y")
         await until(pilot, lambda: any("(to dock) queued" in line for line in rig.log()))
+        await until(pilot, lambda: any("(to dock) started" in line for line in rig.log()))
 
 
 async def test_the_footer_under_a_dialog_lists_the_dialogs_keys() -> None:
