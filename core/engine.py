@@ -162,7 +162,7 @@ class Engine:
         for spec in self._specs:
             self._subs[spec.subfield].tracker = AlarmTracker.for_spec(settings.alarm, spec)
             self._subs[spec.subfield].node = spec.node
-            self._subs[spec.subfield].name = getattr(spec, "name", None)
+            self._subs[spec.subfield].name = spec.name
         self._unmapped = {s.subfield for s in self._specs} - known
         self._auto = settings.auto_dispatch
         self._links: dict[str, str] = {"sensors": "unknown", "robot": "unknown"}

@@ -195,7 +195,11 @@ RESIZES = [
 ]
 
 
-@pytest.mark.parametrize(("start", "resizes"), RESIZES)
+def _name(start: Size, resizes: tuple[Size, ...]) -> str:
+    return "-".join(f"{w}x{h}" for w, h in (start, *resizes))
+
+
+@pytest.mark.parametrize(("start", "resizes"), RESIZES, ids=[_name(*r) for r in RESIZES])
 async def test_after_any_resize_the_screen_is_what_a_fresh_start_draws(
     start: Size, resizes: tuple[Size, ...]
 ) -> None:
