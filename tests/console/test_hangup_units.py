@@ -250,9 +250,9 @@ def test_a_wedged_teardown_ends_at_the_deadline_with_the_robot_halted_again() ->
     )
     assert out.returncode == 128 + signal.SIGTERM, out.stderr
     assert time.monotonic() - t0 < 10.0
-    lines = out.stdout.split()
-    # Halted by the watcher, by the handler and once more at the deadline.
-    assert lines.count("halt") >= 3 and "not reached" not in out.stdout
+    # Halted by the watcher, by the handler and once more at the deadline (two threads
+    # print at once, so their lines may run together: count the word, not the lines).
+    assert out.stdout.count("halt") >= 3 and "not reached" not in out.stdout
 
 
 async def test_halt_robot_stops_at_once_and_never_raises() -> None:
