@@ -1,9 +1,11 @@
 """The simulated study field: moisture that varies, dries and gets rain, with every device twinned.
 
-`SimWorld` is the paper's field (2000 x 1600 mm inside black tape, a rhombus path 250 mm
-wide, five subfields of soil with one sensor each, the dock on the path). Its moisture is
-a level per subfield that dries over time, plus a smooth spatial pattern and local patches,
-so one sensor can read dry where most of its subfield is not. Every device speaks its real
+`SimWorld` is the paper's field as the paper lays it out (2000 x 1600 mm inside black tape
+50 mm wide, a rhombus path 250 mm wide joining the edge midpoints, five subfields of soil
+with one sensor each, the dock on the path). At each vertex the path meets the tape; the
+map lets the robot round it by overhanging the tape (`AerialParams.edge_overhang_mm`). Its
+moisture is a level per subfield that dries over time, plus a smooth spatial pattern and local
+patches, so one sensor can read dry where most of its subfield is not. Every device speaks its real
 protocol: the XBee coordinator twin and the Firebird V twin sit on pseudo-terminals and the
 project's own drivers open them; the cameras render what the robot and the camera above
 the field would see. One `ScaledClock` runs the world (and should run the engine) `speed`
@@ -121,7 +123,9 @@ class SimWorld:
         params = self.config.field.params
         dock = params.dock_mm or (params.field_mm[0] / 2, params.field_mm[1] - 150.0)
         self.dock_pose = Pose(float(dock[0]), float(dock[1]), float(params.dock_heading_deg))
-        self._scene = paper_scene(field_mm=params.field_mm, image_size=aerial_size, seed=seed)
+        self._scene = paper_scene(
+            field_mm=params.field_mm, image_size=aerial_size, seed=seed, vertex_inset_mm=0.0
+        )
         photo, truth = render_aerial(dataclasses.replace(self._scene, robot=self.dock_pose))
         self.truth: AerialTruth = truth
         """Where the path, the soil and the robot really are."""

@@ -198,3 +198,99 @@ def test_malformed_options(photo: tuple[Path, object], args: list[str], word: st
 def test_cell_smaller_than_a_pixel_is_an_input_error(photo: tuple[Path, object]) -> None:
     path, _truth = photo
     one_line_error(run_cli(str(path), "--cell-mm", "2"), 2, "cell size")
+
+
+# -- the tape, pinch points and sensors --------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def paper_photo(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The paper's field as the paper lays it out: the path meets the tape at each vertex."""
+    image, _truth = render_aerial(paper_scene())
+    path = tmp_path_factory.mktemp("paper") / "field.png"
+    cv2.imwrite(str(path), image)
+    return path
+
+
+def test_the_paper_field_is_one_piece_with_the_tape_as_ground(paper_photo: Path) -> None:
+    out = run_cli(str(paper_photo))
+    assert out.returncode == 0, out.stderr
+    assert "tape: 50 mm wide; edge overhang 50 mm" in out.stdout
+    assert "!" not in "".join(out.stdout.splitlines()[:32])
+    doc = json.loads(run_cli(str(paper_photo), "--json").stdout)
+    assert doc["pinch_points"] == [] and doc["tape_mm"] == pytest.approx(50.0, abs=1.5)
+    assert doc["edge_overhang_mm"] == doc["tape_mm"] and doc["robot_needs_mm"] == 170.0
+
+
+def test_with_the_edge_a_wall_the_vertices_are_pinch_points(paper_photo: Path) -> None:
+    out = run_cli(str(paper_photo), "--edge-overhang-mm", "0")
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    grid = lines[:32]
+    marks = {(r, c) for r, line in enumerate(grid) for c, ch in enumerate(line) if ch == "!"}
+    assert "! too narrow" in lines[32]
+    doc = json.loads(run_cli(str(paper_photo), "--edge-overhang-mm", "0", "--json").stdout)
+    pinches = doc["pinch_points"]
+    assert doc["edge_overhang_mm"] == 0.0 and len(pinches) == 4
+    assert all(set(p) == {"x_mm", "y_mm", "width_mm"} for p in pinches)
+    # One at each vertex (edge midpoints), each marked on the map in its cell.
+    for x, y in ((1000, 0), (2000, 800), (1000, 1600), (0, 800)):
+        p = min(pinches, key=lambda p: abs(p["x_mm"] - x) + abs(p["y_mm"] - y))
+        assert abs(p["x_mm"] - x) <= 110 and abs(p["y_mm"] - y) <= 110
+        assert (int(p["y_mm"] // 50), int(p["x_mm"] // 50)) in marks
+    assert len(marks) == 4
+    text = out.stdout
+    assert text.count("pinch point: ") == 4 and "the robot needs 170 mm" in text
+
+
+def test_a_negative_overhang_is_a_one_line_error(paper_photo: Path) -> None:
+    one_line_error(run_cli(str(paper_photo), "--edge-overhang-mm", "-5"), 2, "--edge-overhang-mm")
+
+
+def _sensor_config(tmp_path: Path, positions: dict[str, tuple[float, float]]) -> Path:
+    text = '[field]\ncamera = "sim"\n[robot]\nport = "sim"\n[network]\nport = "sim"\n'
+    for k in range(1, 6):
+        text += f'[[sensors]]\nsubfield = "S{k}"\nnode = "0013A20041A7000{k}"\n'
+        if f"S{k}" in positions:
+            x, y = positions[f"S{k}"]
+            text += f'position_mm = [{x}, {y}]\nname = "bed {k}"\n'
+    path = tmp_path / "fw.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+BEDS = {"S1": (300, 250), "S2": (1700, 250), "S3": (1000, 800), "S4": (300, 1350)}
+
+
+def test_with_a_config_the_sensors_are_listed_by_subfield(
+    paper_photo: Path, tmp_path: Path
+) -> None:
+    cfg = _sensor_config(tmp_path, BEDS)
+    out = run_cli(str(paper_photo), "--config", str(cfg))
+    assert out.returncode == 0, out.stderr
+    assert '0013A20041A70002 AD1 -> S2 "bed 2"  at (1700, 250) mm, cell (5, 34)' in out.stdout
+    assert "0013A20041A70005 AD1 -> S5  position not given" in out.stdout
+    doc = json.loads(run_cli(str(paper_photo), "--config", str(cfg), "--json").stdout)
+    assert doc["sensors"] == {"S1": [5, 6], "S2": [5, 34], "S3": [16, 20], "S4": [27, 6]}
+    by_node = {s["node"]: s for s in doc["sensor_map"]}
+    assert by_node["0013A20041A70003"]["name"] == "bed 3"
+    assert by_node["0013A20041A70005"]["position_mm"] is None
+
+
+def test_a_sensor_in_the_wrong_subfield_is_a_one_line_error(
+    paper_photo: Path, tmp_path: Path
+) -> None:
+    cfg = _sensor_config(tmp_path, {**BEDS, "S4": (1700, 1350)})
+    one_line_error(
+        run_cli(str(paper_photo), "--config", str(cfg)),
+        2,
+        "sensors[3] (node 0013A20041A70004) at (1700, 1350) mm",
+        "lies in subfield S5",
+    )
+    cfg = _sensor_config(tmp_path, {**BEDS, "S1": (500, 400)})  # on the path
+    one_line_error(
+        run_cli(str(paper_photo), "--config", str(cfg)),
+        2,
+        "(500, 400) mm",
+        "outside every subfield",
+    )

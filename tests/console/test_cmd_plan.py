@@ -323,3 +323,22 @@ def test_robot_off_the_navigable_cells_starts_from_the_nearest() -> None:
     assert robot_start(on_path, AerialParams(), "marker") == ((2, 3), 0.0, "marker", None)
     docked = Map(nav, 50.0, (400.0, 300.0), dock=(2, 6))
     assert robot_start(docked, AerialParams(), None) == ((2, 6), 90.0, "dock", None)
+
+
+def test_an_unreachable_subfield_says_where_the_path_is_too_narrow(tmp_path: Path) -> None:
+    # The case: the paper's field with the edge a wall (no overhang onto the
+    # tape) splits at the vertices; from the top-left edge S2 is out of reach.
+    image, _truth = render_aerial(paper_scene())
+    photo = tmp_path / "field.png"
+    assert cv2.imwrite(str(photo), image)
+    line = one_line_error(str(photo), "--from", "8,10", "--to", "S2", "--edge-overhang-mm", "0")
+    assert line.startswith("fieldwatch: error: subfield S2 cannot be reached from start (8, 10): ")
+    assert "the path narrows to " in line
+    assert "; the robot needs 170 mm (--robot-mm 160 + 2 x --clearance-mm 5)" in line
+    assert "(--edge-overhang-mm)" in line  # the top vertex lies against the tape
+    width = float(line.split("narrows to ")[1].split(" mm")[0])
+    x, y = (float(v) for v in line.split(" mm at (")[1].split(") mm")[0].split(", "))
+    assert abs(width - 160.0) <= 10.0 and abs(x - 1000.0) <= 50.0 and abs(y - 80.0) <= 50.0
+    # With the tape as ground (the default: its measured width), the same plan succeeds.
+    doc = plan_json(str(photo), "--from", "8,10", "--to", "S2")
+    assert doc["subfield"] == "S2"

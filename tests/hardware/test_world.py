@@ -49,7 +49,8 @@ def test_map_matches_the_paper_field(still_world: SimWorld) -> None:
     # The dock is on the path, and the robot starts there.
     assert fmap.dock is not None and fmap.navigable[fmap.dock]
     dx, dy = fmap.cell_center_mm(fmap.dock)
-    assert math.hypot(dx - 1000.0, dy - 1450.0) < fmap.cell_mm
+    dock = still_world.dock_pose
+    assert math.hypot(dx - dock.x_mm, dy - dock.y_mm) < fmap.cell_mm
     # One sensor per subfield, buried in that subfield's own soil (by the scene's truth).
     labels = truth.soil_labels(RASTER_MM)
     order = dict(zip(truth.subfield_ids, range(1, 6), strict=True))
@@ -188,7 +189,7 @@ def test_robot_drives_the_path_and_stalls_at_the_soil() -> None:
             out = driver.move(Forward(400.0))
             stop_at = world.firebird.true_pose
             # Back onto the path and round the bottom vertex towards the right: free path.
-            back = driver.move(Forward(-(1450.0 - stop_at.y_mm)))
+            back = driver.move(Forward(-(world.dock_pose.y_mm - stop_at.y_mm)))
             turn = driver.move(Rotate(-90.0 + 26.57))
             run = driver.move(Forward(150.0))
         finally:
@@ -266,3 +267,57 @@ def test_coordinator_speaks_the_configured_mode(mode: str) -> None:
         spec = specs[s.node]  # text lines name it as configured, API frames by address
         reading = convert(s, spec)
         assert reading.vwc_pct == pytest.approx(world.sensor_vwc(spec.subfield), abs=0.25)
+
+
+# -- the paper's literal geometry ----------------------------------------------------------------
+
+
+def test_the_world_is_the_paper_field_as_laid_out_and_one_loop(still_world: SimWorld) -> None:
+    import networkx as nx
+
+    from core.planner import plan
+
+    truth, fmap = still_world.truth, still_world.field_map
+    # The rhombus joins the edge midpoints: the path meets the tape at every vertex.
+    assert truth.centre_line_mm.tolist() == [[1000, 0], [2000, 800], [1000, 1600], [0, 800]]
+    assert fmap.pinch_points == ()
+    # One connected loop of cells (an independent graph of the planner's moves).
+    g = nx.Graph()
+    free = {(int(r), int(c)) for r, c in np.argwhere(fmap.navigable)}
+    for r, c in free:
+        for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            n = (r + dr, c + dc)
+            if n in free and (not (dr and dc) or {(r + dr, c), (r, c + dc)} <= free):
+                g.add_edge((r, c), n)
+    assert nx.number_connected_components(g) == 1 and len(g) == len(free)
+    assert nx.cycle_basis(g)
+    # From the dock to every subfield; the smoothed route keeps the robot's disc on the
+    # true path and tape (the footprint may overhang the tape, never the soil).
+    assert fmap.dock is not None
+    dock = np.array([still_world.dock_pose.x_mm, still_world.dock_pose.y_mm])
+    for sid in still_world.subfields:
+        route = plan(fmap, fmap.dock, sid, start_heading_deg=90.0, smooth=True)
+        pts = []
+        for a, b in zip(route.path, route.path[1:], strict=False):
+            pa, pb = np.array(fmap.cell_center_mm(a)), np.array(fmap.cell_center_mm(b))
+            n = max(2, int(np.linalg.norm(pb - pa)) + 1)
+            pts.append(pa + np.linspace(0.0, 1.0, n)[:, None] * (pb - pa))
+        if pts:
+            pts_mm = np.vstack(pts)
+            # Leaving the dock is the dock's own business (test below): beyond its footprint.
+            pts_mm = pts_mm[np.linalg.norm(pts_mm - dock, axis=1) > truth.robot_mm]
+            clear = truth.clearance_mm(pts_mm, overhang_mm=truth.tape_mm)
+            assert len(clear) == 0 or clear.min() >= truth.robot_mm / 2 - 2.5, (sid, clear)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Config.simulated() docks the robot at (1000, 1450), placed for a rhombus turned "
+    "100 mm inside the edges; on the paper's own layout that is 10 mm from the centre bed's "
+    "corner, and the footprint covers 70 mm of soil. The dock belongs at (1000, 1545) "
+    "(core/config.py, not this module's to change).",
+)
+def test_the_robot_docks_on_the_path_with_its_whole_footprint(still_world: SimWorld) -> None:
+    truth, dock = still_world.truth, still_world.dock_pose
+    clear = truth.clearance_mm(np.array([[dock.x_mm, dock.y_mm]]), overhang_mm=truth.tape_mm)
+    assert clear[0] >= truth.robot_mm / 2
