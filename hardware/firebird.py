@@ -319,8 +319,9 @@ class FirebirdDriver:
         amount = cmd.mm if isinstance(cmd, Forward) else cmd.deg
         if not math.isfinite(amount):
             raise InputError(f"move amount {amount} is not a number")
-        if not self._keypad:
-            format_position(cmd)  # validates the range before touching the wire
+        if not self._keypad and format_position(cmd).endswith(" 0"):
+            # Under the protocol's 0.1 resolution: the firmware would refuse `R 0` (range).
+            amount = 0.0
         halts = self._halts
         with self._move_lock:
             self._moving = True

@@ -656,3 +656,12 @@ def test_a_late_done_after_a_link_fault_still_counts_in_the_pose():
     finally:
         driver.close()
         robot.close()
+
+
+@pytest.mark.parametrize("cmd", [Rotate(0.04), Rotate(-0.03), Forward(0.02)])
+def test_a_move_under_the_protocols_resolution_is_done_without_the_wire(cmd):
+    """`R 0` would be refused by the firmware (`ERR range`) and fault a mission."""
+    with rig("position") as (twin, driver, _):
+        out = driver.move(cmd)
+        assert out.completed and out.done == 0.0
+        assert not [e for e in rx(twin) if e.startswith(("rx R", "rx L", "rx F", "rx B"))]
