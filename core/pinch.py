@@ -303,9 +303,12 @@ def find_pinch_points(
     found = _narrow_stretches(clear, field_mm) + _split_pinches(
         navigable, clear, cell_mm, field_mm, connectivity
     )
+    # One narrow place may be found by both searches, or between several pieces (a robot
+    # standing in it is a piece of its own): within a robot's width, the narrowest stands.
+    apart = max(cell_mm, clear.needed_mm)
     kept: list[Pinch] = []
     for p in sorted(found, key=lambda p: (p.width_mm, p.y_mm, p.x_mm)):
-        if all(np.hypot(p.x_mm - q.x_mm, p.y_mm - q.y_mm) > cell_mm for q in kept):
+        if all(np.hypot(p.x_mm - q.x_mm, p.y_mm - q.y_mm) > apart for q in kept):
             kept.append(p)
     return tuple(kept)
 
