@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 from rich.console import Console
 
+from console.cli import setting
 from console.maprender import render_map
 from console.output import print_json
 from core.aerial import AerialAnalysis, AerialParams, analyse_field
@@ -30,37 +31,6 @@ def positive_number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return value
-
-
-def non_negative(text: str) -> float:
-    """An argparse type: a finite number of zero or more."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (value >= 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number of 0 or more")
-    return value
-
-
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be within 0..1")
-    return value
-
-
-def _threshold(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if not 0 <= value <= 255:
-        raise argparse.ArgumentTypeError(f"{text!r} must be within 0..255")
     return value
 
 
@@ -102,38 +72,38 @@ def add_aerial_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--cell-mm",
-        type=positive_number,
+        type=setting("field.cell_mm"),
         default=None,
         help="grid cell side in mm (default 50)",
     )
     p.add_argument(
         "--robot-mm",
-        type=positive_number,
+        type=setting("field.robot_mm"),
         default=None,
         help="robot footprint diameter in mm (default 160)",
     )
     p.add_argument(
         "--min-white",
-        type=_fraction,
+        type=setting("field.min_white"),
         default=None,
         help="path fraction a navigable cell needs (default 0.5)",
     )
     p.add_argument(
         "--threshold",
-        type=_threshold,
+        type=setting("field.threshold"),
         default=None,
         metavar="T",
         help="binary threshold 0..255 on the flattened grey image (default: Otsu)",
     )
     p.add_argument(
         "--mm-per-px",
-        type=positive_number,
+        type=setting("field.mm_per_px"),
         default=None,
         help="resolution of the rectified field image (default 5)",
     )
     p.add_argument(
         "--clearance-mm",
-        type=float,
+        type=setting("field.clearance_mm"),
         default=None,
         help="extra margin between robot and soil in mm (default 5)",
     )
@@ -146,7 +116,7 @@ def add_aerial_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--edge-overhang-mm",
-        type=non_negative,
+        type=setting("field.edge_overhang_mm"),
         default=None,
         metavar="MM",
         help="how far beyond the field's edge the robot's footprint plus clearance may reach "
@@ -191,8 +161,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--save-images",
         metavar="DIR",
         default=None,
-        help="write what the map was built from: the photo with the field outlined, "
-        "the rectified field and its path mask (PNG files in DIR)",
+        help="write what the map was built from, in DIR (created when missing): the photo "
+        "with the field outlined (outline.jpg), the rectified field (rectified.png) and its "
+        "path mask (path.png)",
     )
     p.add_argument(
         "--config",

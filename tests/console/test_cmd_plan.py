@@ -268,7 +268,7 @@ def test_unreachable_goal(photos) -> None:
         (("@dock", "--from", "99,1", "--to", "S1"), "start (99, 1) is off the grid"),
         (("@dock", "--to", "S1", "--connectivity", "6"), "invalid choice"),
         (("@dock", "--to", "S1", "--field-mm", "2000by1600"), "WIDTHxHEIGHT"),
-        (("@dock", "--to", "S1", "--cell-mm", "-5"), "positive"),
+        (("@dock", "--to", "S1", "--cell-mm", "-5"), "greater than 0"),  # the config's own words
         (("@dock",), "--to"),
     ],
 )

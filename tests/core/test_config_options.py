@@ -90,12 +90,6 @@ def test_edge_overhang_is_read_checked_and_absent_means_the_tape(tmp_path: Path)
     assert "expected a number" in file_error(tmp_path, "field.edge_overhang_mm", "wide")
 
 
-@pytest.mark.xfail(
-    reason="console/commands/field_map.py (not this change's file) still has its own checks: "
-    'its --min-white and --clearance-mm are to use type=setting("field.min_white") and '
-    'type=setting("field.clearance_mm") from console.cli; delete this marker then',
-    strict=False,
-)
 def test_the_map_and_plan_options_use_the_configs_checks() -> None:
     # For `map`/`plan` (console/commands/field_map.py): --min-white 0 and --clearance-mm -1
     # refused as the config refuses them. Run as a program: one line, status 2.
