@@ -94,9 +94,10 @@ async def test_the_engine_drives_the_diagonal_in_a_few_straight_legs(paper) -> N
         moves = [cmd for kind, cmd in robot.log if kind == "move"]
         turns = sum(isinstance(c, Rotate) for c in moves)
         assert turns <= 2 * 5 + 2, moves  # 5 per way, plus facing the soil and the dock turn
-        # The robot's true centre, every 10 mm of its drive, kept its disc on the true path.
+        # The robot's true centre, every 10 mm of its drive, kept its disc on the true path
+        # (and the tape, which it may overhang where the path meets it).
         pts = np.array([[p.x_mm, p.y_mm] for p in robot.trace])
-        clearance = truth.clearance_mm(pts)
+        clearance = truth.clearance_mm(pts, overhang_mm=truth.tape_mm)
         assert clearance.min() >= truth.robot_mm / 2 - TRUTH_TOL_MM, pts[np.argmin(clearance)]
         assert robot.cell() == fmap.dock
         # Legs published are smoothed: waypoints several cells apart.
@@ -116,9 +117,13 @@ async def test_a_stall_midway_along_a_long_leg_blocks_a_cell_ahead_and_goes_roun
         x0, y0 = fmap.cell_center_mm(fmap.dock)
         vp = fmap.subfield("S2").viewpoints
         leg = plan_leg(fmap, Pose(x0, y0, 90.0), Stop(vp[0], "S2"))
-        a, b = leg.path[0], leg.path[1]
+
+        def length(a, b) -> float:
+            (ax, ay), (bx, by) = fmap.cell_center_mm(a), fmap.cell_center_mm(b)
+            return math.hypot(bx - ax, by - ay)
+
+        a, b = next((a, b) for a, b in itertools.pairwise(leg.path) if length(a, b) > 300)
         (ax, ay), (bx, by) = fmap.cell_center_mm(a), fmap.cell_center_mm(b)
-        assert math.hypot(bx - ax, by - ay) > 300  # a long leg
         robot.obstacles = {fmap.cell_at_mm((ax + bx) / 2, (ay + by) / 2)}
         r = await engine.handle({"id": 1, "cmd": "inspect", "subfield": "S2", "quick": True})
         assert r["ok"], r
@@ -140,7 +145,9 @@ async def test_a_stall_midway_along_a_long_leg_blocks_a_cell_ahead_and_goes_roun
         assert verdict["verdict"] == "confirmed", verdict
         # It went round the other way (the rhombus is a loop) and never touched the soil.
         pts = np.array([[p.x_mm, p.y_mm] for p in robot.trace])
-        assert truth.clearance_mm(pts).min() >= truth.robot_mm / 2 - TRUTH_TOL_MM
+        assert truth.clearance_mm(pts, overhang_mm=truth.tape_mm).min() >= (
+            truth.robot_mm / 2 - TRUTH_TOL_MM
+        )
         assert not any(fmap.cell_at_mm(*p) in robot.obstacles for p in pts[1:])
     finally:
         await engine.stop()
