@@ -708,7 +708,7 @@ def _reading_order(
 
 # Tape profiles: this far out from the field's edge, in steps of this, per side this many.
 _TAPE_SEARCH_MM = 200.0
-_TAPE_STEP_MM = 0.5
+_TAPE_STEP_MM = 1.0
 _TAPE_PROFILES = 64
 
 
