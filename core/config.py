@@ -148,7 +148,7 @@ class Config:
         rhombus path, five subfields S1..S5 with one sensor each, the dock on the path."""
         return cls(
             field=FieldConfig(
-                params=AerialParams(field_mm=(2000.0, 1600.0), dock_mm=(1000.0, 1450.0)),
+                params=AerialParams(field_mm=(2000.0, 1600.0), dock_mm=(1000.0, 1545.0)),
                 camera=SIM,
             )
         )

@@ -422,7 +422,7 @@ def _real_hardware_config(tmp_path: Path, world: SimWorld) -> Path:
         f"""
 [field]
 image = "field.png"
-dock_mm = [1000.0, 1450.0]
+dock_mm = [1000.0, 1545.0]
 
 [robot]
 port = "{world.robot_port}"

@@ -89,7 +89,7 @@ def test_moisture_varies_smoothly_inside_each_subfield(still_world: SimWorld) ->
     # The sensor sees its own spot, which is not its subfield's mean: one sensor can mislead.
     off = [abs(still_world.sensor_vwc(s) - still_world.level(s)) for s in still_world.subfields]
     assert max(off) > 0.5
-    assert still_world.moisture_at(1000.0, 1450.0) is None  # the dock is on the path
+    assert still_world.moisture_at(1000.0, 1545.0) is None  # the dock is on the path
 
 
 def test_drying_rain_irrigation_and_set() -> None:
@@ -310,13 +310,6 @@ def test_the_world_is_the_paper_field_as_laid_out_and_one_loop(still_world: SimW
             assert len(clear) == 0 or clear.min() >= truth.robot_mm / 2 - 2.5, (sid, clear)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Config.simulated() docks the robot at (1000, 1450), placed for a rhombus turned "
-    "100 mm inside the edges; on the paper's own layout that is 10 mm from the centre bed's "
-    "corner, and the footprint covers 70 mm of soil. The dock belongs at (1000, 1545) "
-    "(core/config.py, not this module's to change).",
-)
 def test_the_robot_docks_on_the_path_with_its_whole_footprint(still_world: SimWorld) -> None:
     truth, dock = still_world.truth, still_world.dock_pose
     clear = truth.clearance_mm(np.array([[dock.x_mm, dock.y_mm]]), overhang_mm=truth.tape_mm)
