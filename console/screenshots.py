@@ -99,6 +99,10 @@ class _Feed:
     def __init__(self, world: SimWorld, clock: ManualClock, interval_s: float = 10.0) -> None:
         self.world, self.clock, self.interval_s = world, clock, interval_s
 
+    @property
+    def node_names(self) -> dict[str, str]:
+        return {}  # samples name their nodes as the specs do
+
     async def samples(self) -> AsyncIterator[SensorSample]:
         while True:
             t = self.clock.now()

@@ -1,4 +1,5 @@
-"""The small interfaces hardware implements for the engine: robot link, sensor feed, camera.
+"""The small interfaces the engine's collaborators implement: robot link, sensor feed, camera
+(hardware), and the history store (core.store).
 
 Everything here is async so the engine (one asyncio loop) never blocks; hardware
 adapters run their blocking serial I/O in threads of their own.
@@ -6,15 +7,18 @@ adapters run their blocking serial I/O in threads of their own.
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from core.grid import Pose
 from core.motion import Command
-from core.sensors import SensorSample
+from core.sensors import AlarmChange, SensorReading, SensorSample
+
+if TYPE_CHECKING:
+    from core.store import InspectionLike, Mission, MissionState, StoredInspection
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,11 @@ class SensorFeed(Protocol):
 
     def samples(self) -> AsyncIterator[SensorSample]: ...
 
+    @property
+    def node_names(self) -> Mapping[str, str]:
+        """Node address -> node identifier (NI) learnt from the network; may be empty."""
+        ...
+
 
 class Camera(Protocol):
     """A camera that gives one BGR frame on request."""
@@ -79,3 +88,48 @@ class Camera(Protocol):
     async def grab(self, timeout_s: float) -> np.ndarray:
         """One BGR uint8 frame; raises `core.errors.DeviceError` when none comes in time."""
         ...
+
+
+class HistoryStore(Protocol):
+    """Where the engine keeps its history; `core.store.Store` is the one implementation."""
+
+    def add_batch(
+        self,
+        readings: Sequence[SensorReading],
+        alarms: Sequence[AlarmChange] = (),
+        events: Sequence[tuple[str, float, dict[str, Any]]] = (),
+    ) -> None: ...
+
+    def add_alarm(self, change: AlarmChange) -> int: ...
+
+    def add_event(self, kind: str, time: float, payload: dict[str, Any]) -> int: ...
+
+    def create_mission(
+        self, subfields: Sequence[str], time: float | None = None, state: MissionState = "queued"
+    ) -> int: ...
+
+    def set_mission_state(
+        self,
+        mission_id: int,
+        state: MissionState,
+        reason: str | None = None,
+        time: float | None = None,
+    ) -> None: ...
+
+    def set_mission_subfields(self, mission_id: int, subfields: Sequence[str]) -> None: ...
+
+    def add_leg(
+        self, mission: int, index: int, outcome: MoveOutcome, pose: Pose | None, time: float
+    ) -> int: ...
+
+    def add_inspection(
+        self, result: InspectionLike, frames: Sequence[np.ndarray | None] = ()
+    ) -> int: ...
+
+    def mark_interrupted(self, time: float | None = None) -> list[int]: ...
+
+    def mission(self, mission_id: int) -> Mission: ...
+
+    def inspections(
+        self, since: float | None = None, limit: int | None = None
+    ) -> list[StoredInspection]: ...

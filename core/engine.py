@@ -28,7 +28,7 @@ import numpy as np
 from core import mission as missions
 from core import planner
 from core.clock import Clock, SystemClock
-from core.devices import Camera, MoveOutcome, RobotLink, SensorFeed
+from core.devices import Camera, HistoryStore, MoveOutcome, RobotLink, SensorFeed
 from core.engine_settings import EngineSettings
 from core.errors import DeviceError, FieldwatchError, InputError, PlanError
 from core.events import (
@@ -64,7 +64,7 @@ from core.sensors import (
     SensorSpec,
     convert,
 )
-from core.store_queue import RunBlocking, StoreQueue
+from core.store_queue import NoHistory, RunBlocking, StoreQueue
 from core.subscription import Subscription
 from core.trip import (
     FINAL_STATES,
@@ -119,7 +119,7 @@ class Engine:
         robot: RobotLink,
         feed: SensorFeed | None = None,
         camera: Camera | None = None,
-        store: Any = None,
+        store: HistoryStore | None = None,
         clock: Clock | None = None,
         settings: EngineSettings = _DEFAULT_SETTINGS,
         estimator: Callable[[np.ndarray], Any] | None = None,
@@ -192,7 +192,9 @@ class Engine:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reports: set[asyncio.Future[Any]] = set()
         self._run_compute = run_compute
-        self._stores = StoreQueue(store, run_blocking, self._store_failed)
+        # Calls go to the store's own methods; with no store, to one that keeps nothing.
+        self._history_store: HistoryStore = store if store is not None else NoHistory()
+        self._stores = StoreQueue(run_blocking if store is not None else None, self._store_failed)
         self._mission_lock = asyncio.Lock()
         self.readings_total = 0
         """Readings accepted since start (for monitoring and benchmarks)."""
@@ -215,7 +217,7 @@ class Engine:
             self._fault("robot", f"could not stop the robot at start: {exc}")
         if self._store is not None:
             now = self._clock.now()
-            for mid in await self._stores.call("mark_interrupted", now) or []:
+            for mid in await self._stores.call(self._history_store.mark_interrupted, now) or []:
                 await self._remember_interrupted(int(mid))
                 self._publish(MissionEvent(now, int(mid), "interrupted", reason="engine restarted"))
             await self._restore_inspections()
@@ -668,7 +670,7 @@ class Engine:
     def _spec_by_name(self, key: tuple[str, str]) -> SensorSpec | None:
         """A spec naming the node by its identifier (NI) while samples carry its address:
         the feed's learnt names (`node_names`, address -> NI) translate; cached once found."""
-        names = getattr(self._feed, "node_names", None)
+        names = self._feed.node_names if self._feed is not None else None
         if not names:
             return None
         alias = next((v for k, v in dict(names).items() if k.upper() == key[0]), None)
@@ -758,18 +760,11 @@ class Engine:
     async def _store_batch(
         self, readings: list[SensorReading], alarms: list[tuple[AlarmChange, AlarmEvent]]
     ) -> None:
-        """Readings, their alarm transitions and those events in as few commits as the store
-        allows: one with `add_batch`, else one for the readings and one per transition."""
+        """Readings, their alarm transitions and those events in one commit."""
         events = [(e.time_s, e.to_message()) for _, e in alarms]
         payloads = [("alarm", t, _payload(m)) for t, m in events]
-        if hasattr(self._store, "add_batch"):
-            await self._stores.call("add_batch", readings, [ch for ch, _ in alarms], payloads)
-            return
-        self._stores.put("add_readings", readings)
-        for (ch, _), (kind, t, payload) in zip(alarms, payloads, strict=True):
-            self._stores.put("add_alarm", ch)
-            self._stores.put("add_event", kind, t, payload)
-        await self._stores.call("sync")  # a no-op in the queue: everything before it is done
+        store = self._history_store
+        await self._stores.call(store.add_batch, readings, [ch for ch, _ in alarms], payloads)
 
     async def _on_alarm(self, sub: _Sub, ch: AlarmChange, *, stored: bool = True) -> None:
         self._publish(
@@ -859,7 +854,9 @@ class Engine:
                 waiting.subfields.extend(fresh)
                 if quick:
                     waiting.quick.update(fresh)
-                self._stores.put("set_mission_subfields", waiting.id, list(waiting.subfields))
+                self._stores.put(
+                    self._history_store.set_mission_subfields, waiting.id, list(waiting.subfields)
+                )
                 self._publish(
                     MissionEvent(self._clock.now(), waiting.id, "queued", tuple(waiting.subfields)),
                     stored=True,
@@ -878,8 +875,8 @@ class Engine:
         quick: set[str] | None = None,
     ) -> MissionRun:
         now = self._clock.now()
-        mid = await self._stores.call("create_mission", list(subfields), now)
-        if mid is None:  # no store, or it failed: number missions ourselves, never reusing one
+        mid = await self._stores.call(self._history_store.create_mission, list(subfields), now)
+        if not mid:  # no store, or it failed: number missions ourselves, never reusing one
             self._local_ids = max([self._local_ids, *self._missions]) + 1
             mid = self._local_ids
         m = MissionRun(int(mid), list(subfields), kind=kind, quick=set(quick or ()))
@@ -904,7 +901,9 @@ class Engine:
         event_state = "finished" if state == "done" else state
         m.state = store_state
         m.reason = reason
-        self._stores.put("set_mission_state", m.id, store_state, reason, self._clock.now())
+        self._stores.put(
+            self._history_store.set_mission_state, m.id, store_state, reason, self._clock.now()
+        )
         for sid in m.subfields:
             if sid not in m.done_subfields:
                 self._subs[sid].raised_by = None
@@ -920,7 +919,7 @@ class Engine:
     async def _remember_interrupted(self, mid: int) -> None:
         """A mission a crash left behind, listed among the finished ones: clients attaching
         after the restart must see it, not only those connected when the event went out."""
-        stored = await self._stores.call("mission", mid)
+        stored = await self._stores.call(self._history_store.mission, mid)
         subfields = list(stored.subfields) if stored is not None else []
         self._missions[mid] = MissionRun(
             mid, subfields, state="interrupted", reason="engine restarted"
@@ -954,7 +953,7 @@ class Engine:
     async def _run(self, m: MissionRun) -> None:
         now = self._clock.now()
         m.state = "running"
-        self._stores.put("set_mission_state", m.id, "running", None, now)
+        self._stores.put(self._history_store.set_mission_state, m.id, "running", None, now)
         await self._locate()
         grid = self._fmap.navigable.copy()
         fmap = self._fmap
@@ -1255,7 +1254,9 @@ class Engine:
             if not m.driven or m.driven[-1] != cell:
                 m.driven.append(cell)
             seq[0] += 1
-            self._stores.put("add_leg", m.id, seq[0], outcome, self._pose, self._clock.now())
+            self._stores.put(
+                self._history_store.add_leg, m.id, seq[0], outcome, self._pose, self._clock.now()
+            )
             self._publish_robot()
             if not outcome.completed:
                 self._command = None
@@ -1372,7 +1373,7 @@ class Engine:
             sub.cooldown_until = result.time_s + self.settings.cooldown_s
             sub.cooldown_ref = result.sensor_vwc_pct
         fr = list(frames) if frames and len(frames) == len(result.viewpoints) else []
-        self._stores.put("add_inspection", result, fr)
+        self._stores.put(self._history_store.add_inspection, result, fr)
         self._publish(InspectionEvent(result), stored=True)
         if self._report is not None:
             try:
@@ -1390,7 +1391,8 @@ class Engine:
             self._fault("report", f"verdict not reported: {fut.exception()}")
 
     async def _restore_inspections(self) -> None:
-        rows = await self._stores.call("inspections", None, self.settings.history_kept) or []
+        kept = self.settings.history_kept
+        rows = await self._stores.call(self._history_store.inspections, None, kept) or []
         for row in rows:
             vals = tuple(
                 ViewpointValue(
@@ -1439,7 +1441,7 @@ class Engine:
         for sub in self._subs.values():
             ch = sub.tracker.check(now)
             if ch is not None:
-                self._stores.put("add_alarm", ch)
+                self._stores.put(self._history_store.add_alarm, ch)
                 await self._on_alarm(sub, ch)
             elif sub.tracker.state == "dry" and now >= (sub.cooldown_until or math.inf):
                 await self._maybe_dispatch(sub, sub.tracker.vwc_pct)
@@ -1499,7 +1501,7 @@ class Engine:
         message = event.to_message()
         kind = message["kind"]
         if (stored if stored is not None else kind in _STORED_KINDS) and self._store is not None:
-            self._stores.put("add_event", kind, event.time_s, _payload(message))
+            self._stores.put(self._history_store.add_event, kind, event.time_s, _payload(message))
         for sub in list(self._subscribers):
             sub.offer(message)
 

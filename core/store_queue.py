@@ -7,7 +7,7 @@ import contextlib
 import functools
 import logging
 from collections.abc import Awaitable, Callable
-from typing import Any
+from typing import Any, TypeVar
 
 from core.errors import FieldwatchError
 
@@ -17,24 +17,63 @@ RunBlocking = Callable[..., Awaitable[Any]]
 """`run_blocking(fn, *args)` runs a blocking call elsewhere (a worker thread) and awaits it."""
 # What a failing store raises: turned into a `fault` event, the engine carries on.
 STORE_ERRORS = (FieldwatchError, ValueError, KeyError, OSError)
+T = TypeVar("T")
+
+
+class NoHistory:
+    """The `HistoryStore` of an engine that keeps no history: every write is dropped, every
+    read is empty, and missions get no id from it (0: the engine numbers them itself)."""
+
+    def add_batch(self, readings: Any, alarms: Any = (), events: Any = ()) -> None:
+        return None
+
+    def add_alarm(self, change: Any) -> int:
+        return 0
+
+    def add_event(self, kind: str, time: float, payload: Any) -> int:
+        return 0
+
+    def create_mission(self, subfields: Any, time: float | None = None, state: Any = "") -> int:
+        return 0
+
+    def set_mission_state(self, *args: Any) -> None:
+        return None
+
+    def set_mission_subfields(self, mission_id: int, subfields: Any) -> None:
+        return None
+
+    def add_leg(self, *args: Any) -> int:
+        return 0
+
+    def add_inspection(self, result: Any, frames: Any = ()) -> int:
+        return 0
+
+    def mark_interrupted(self, time: float | None = None) -> list[int]:
+        return []
+
+    def mission(self, mission_id: int) -> Any:
+        raise KeyError(mission_id)
+
+    def inspections(self, since: float | None = None, limit: int | None = None) -> list[Any]:
+        return []
 
 
 class StoreQueue:
     """Every call to the store, in the order it was made.
 
-    Without `run_blocking` every call runs inline, as it is made. With it, every call (read
-    or write) goes into one queue that one task drains in order through `run_blocking`, so
-    the loop never waits for an fsync: `put` does not wait for the call, `call` does (for a
-    result, or to know a write is on disk). A store error goes to `on_failure(method, exc)`.
+    Calls are the store's bound methods (`queue.put(store.add_leg, ...)`), so a misspelt one
+    fails where it is written. Without `run_blocking` every call runs inline, as it is made.
+    With it, every call (read or write) goes into one queue that one task drains in order
+    through `run_blocking`, so the loop never waits for an fsync: `put` does not wait for the
+    call, `call` does (for a result), `flush` waits for everything before it. A store error
+    goes to `on_failure(method name, exc)`.
     """
 
     def __init__(
         self,
-        store: Any,
         run_blocking: RunBlocking | None,
         on_failure: Callable[[str, BaseException], None],
     ) -> None:
-        self.store = store
         self._run_blocking = run_blocking
         self._on_failure = on_failure
         # One FIFO with one consumer: the store is used by one thread at a time and writes
@@ -44,40 +83,34 @@ class StoreQueue:
         self._task: asyncio.Task[None] | None = None
 
     def start(self) -> None:
-        """Start the queue's consumer (only with a store and `run_blocking`)."""
-        if self.store is not None and self._run_blocking is not None:
+        """Start the queue's consumer (only with `run_blocking`)."""
+        if self._run_blocking is not None:
             self._task = asyncio.create_task(self._worker(), name="engine store")
 
-    def put(self, method: str, *args: Any) -> None:
+    def put(self, method: Callable[..., Any], *args: Any) -> None:
         """Have the store do `method(*args)` (in order, after every call made before)."""
-        call = self._bound(method, args)
-        if call is None:
-            return
+        call = functools.partial(method, *args)
         if self._task is None:
-            self._inline(method, call)
+            self._inline(_name(method), call)
         else:
-            self._queue.put_nowait((method, call, None))
+            self._queue.put_nowait((_name(method), call, None))
 
-    async def call(self, method: str, *args: Any) -> Any:
+    async def call(self, method: Callable[..., T], *args: Any) -> T | None:
         """`method(*args)`'s result once it (and every call made before it) has run; None when
-        there is no store or it failed (a `fault` event says why). `sync` waits only."""
-        call = self._bound(method, args)
-        if call is None:
-            return None
+        it failed (a `fault` event says why)."""
+        return await self._enqueue(_name(method), functools.partial(method, *args))
+
+    async def flush(self) -> None:
+        """Wait until every call made so far has run."""
+        await self._enqueue("flush", lambda: None)
+
+    async def _enqueue(self, name: str, call: Callable[[], Any]) -> Any:
         if self._task is None:
-            return self._inline(method, call)
+            return self._inline(name, call)
         fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
-        self._queue.put_nowait((method, call, fut))
+        self._queue.put_nowait((name, call, fut))
         # Shielded: a caller cancelled (engine stop) leaves the write to finish in the queue.
         return await asyncio.shield(fut)
-
-    def _bound(self, method: str, args: tuple[Any, ...]) -> Callable[[], Any] | None:
-        if self.store is None:
-            return None
-        if method == "sync":
-            return lambda: None
-        fn = getattr(self.store, method, None)
-        return None if fn is None else functools.partial(fn, *args)
 
     def _inline(self, method: str, call: Callable[[], Any]) -> Any:
         try:
@@ -122,3 +155,7 @@ class StoreQueue:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+
+
+def _name(method: Callable[..., Any]) -> str:
+    return getattr(method, "__name__", type(method).__name__)

@@ -313,6 +313,10 @@ class PushFeed:
     def push(self, sample: Any) -> None:
         self.queue.put_nowait(sample)
 
+    @property
+    def node_names(self) -> dict[str, str]:
+        return {}  # samples name their nodes as the specs do
+
     async def samples(self) -> AsyncIterator[Any]:
         while True:
             yield await self.queue.get()

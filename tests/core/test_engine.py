@@ -607,7 +607,7 @@ async def test_sensor_named_by_its_node_identifier_is_matched_through_the_feed(
 
     named = dc_replace(rig.specs["S1"], node="SOIL-1")
     address = "0013A20041A70099"
-    rig.feed.node_names = {address: "SOIL-1"}  # type: ignore[attr-defined]
+    rig.feed.node_names = {address: "SOIL-1"}
     engine = Engine(
         rig.fmap,
         sensors=[named],

@@ -102,6 +102,7 @@ class FakeFeed:
 
     def __init__(self) -> None:
         self.queue: asyncio.Queue[SensorSample | None] = asyncio.Queue()
+        self.node_names: dict[str, str] = {}  # address -> NI, as a real feed learns them
 
     def push(self, s: SensorSample) -> None:
         self.queue.put_nowait(s)
