@@ -36,7 +36,7 @@ from core.clock import Clock, SystemClock
 from core.config import Config
 from core.engine import Engine, EngineSettings
 from core.errors import DeviceError
-from core.grid import FieldMap, Pose
+from core.grid import FieldMap, Pose, home_pose
 from core.imageio import read_image
 from core.marker import find_robot
 from core.mission import InspectionResult, report_payload
@@ -261,7 +261,7 @@ def _wire(
         )
     robot_port = world.robot_port if "robot" in sims and world is not None else config.robot.port
     link = SerialLink(robot_port, spec.baudrate, timeout_s=0.05, connect="robot" in sims)
-    start_pose = fmap.robot or _dock_pose(fmap)
+    start_pose = home_pose(fmap)
     driver = FirebirdDriver(link, spec, clock=clock.now, start_pose=start_pose, time_scale=scale)
     robot = AsyncFirebird(driver)
     closers.append(robot.close)
@@ -386,11 +386,6 @@ def run_on(executor: ThreadPoolExecutor) -> Callable[..., Any]:
         return await asyncio.get_running_loop().run_in_executor(executor, fn, *args)
 
     return run_blocking
-
-
-def _dock_pose(fmap: FieldMap) -> Pose:
-    x, y = fmap.cell_center_mm(fmap.dock or (0, 0))
-    return Pose(x, y, 90.0)
 
 
 def locate_robot(image: np.ndarray, corners_px: np.ndarray, params: AerialParams) -> Pose | None:

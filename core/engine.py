@@ -52,7 +52,7 @@ from core.events import (
     inspection_fields,
     snapshot_message,
 )
-from core.grid import Cell, FieldMap, Pose, field_map_to_dict
+from core.grid import Cell, FieldMap, Pose, field_map_to_dict, home_pose
 from core.mission import InspectionResult, Leg, Stop, Trip, ViewpointValue
 from core.motion import Command, normalize_deg
 from core.safety import EstopLatch
@@ -167,7 +167,7 @@ class Engine:
         self._auto = settings.auto_dispatch
         self._links: dict[str, str] = {"sensors": "unknown", "robot": "unknown"}
         self._robot_state = "idle"
-        self._pose: Pose = _safe_pose(robot) or _dock_pose(fmap)
+        self._pose: Pose = _safe_pose(robot) or home_pose(fmap)
         self._battery: float | None = None
         self._command: Command | None = None
         self._missions: dict[int, MissionRun] = {}
@@ -1575,14 +1575,6 @@ def _safe_pose(robot: RobotLink) -> Pose | None:
     except (FieldwatchError, AttributeError):
         return None
     return pose if isinstance(pose, Pose) else None
-
-
-def _dock_pose(fmap: FieldMap) -> Pose:
-    if fmap.robot is not None:
-        return fmap.robot
-    cell = fmap.dock or (0, 0)
-    x, y = fmap.cell_center_mm(cell)
-    return Pose(x, y, 90.0)
 
 
 async def _maybe_await(value: Any) -> Any:

@@ -165,6 +165,14 @@ _SOIL_DIGITS = "0123456789abcdefghijklmnopqrstuvwxyz"
 _SOIL_OVERFLOW = "#"
 
 
+def home_pose(fmap: FieldMap) -> Pose:
+    """Where the robot starts: its pose seen on the map, else the dock's cell facing up."""
+    if fmap.robot is not None:
+        return fmap.robot
+    x, y = fmap.cell_center_mm(fmap.dock or (0, 0))
+    return Pose(x, y, 90.0)
+
+
 def soil_char(label: int) -> str:
     """The `soil` character of subfield number `label`: `0` none, `1`..`9`, `a`..`z`, `#` beyond."""
     return _SOIL_DIGITS[label] if 0 <= label < len(_SOIL_DIGITS) else _SOIL_OVERFLOW

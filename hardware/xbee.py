@@ -11,7 +11,6 @@ START = 0x7E
 ESCAPE = 0x7D
 XON = 0x11
 XOFF = 0x13
-_ESCAPED = frozenset((START, ESCAPE, XON, XOFF))
 _ESCAPE_RE = re.compile(rb"[\x7e\x7d\x11\x13]")
 
 MAX_FRAME_DATA = 20 + 256

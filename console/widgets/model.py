@@ -17,8 +17,6 @@ from core.grid import Pose
 Cell = tuple[int, int]
 Message = dict[str, Any]
 
-SUBFIELD_STATES = ("ok", "dry", "stale", "fault", "unknown")
-ROBOT_STATES = ("idle", "driving", "inspecting", "returning", "estopped", "fault")
 MOVING_STATES = frozenset({"driving", "inspecting", "returning"})
 """Robot states in which a mission is under way and abort means something."""
 ENDED_MISSION_STATES = frozenset({"finished", "done", "aborted", "failed", "interrupted"})

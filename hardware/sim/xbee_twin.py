@@ -35,7 +35,6 @@ from hardware.xbee import (
 )
 
 AT_OK = 0
-AT_ERROR = 1
 AT_INVALID_COMMAND = 2
 AT_INVALID_PARAMETER = 3
 REMOTE_TX_FAILURE = 4

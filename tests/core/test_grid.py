@@ -205,3 +205,15 @@ def test_round_trip_property(fmap: FieldMap) -> None:
     for r, row in enumerate(d["soil"]):
         for c, ch in enumerate(row):
             assert ch == soil_char(int(fmap.soil[r, c]))
+
+
+def test_home_pose_is_the_robot_seen_else_the_dock_facing_up() -> None:
+    from dataclasses import replace
+
+    from core.grid import home_pose
+
+    docked = replace(small_map(), robot=None)
+    # Dock (1, 2) on 50 mm cells: its centre, facing up the field.
+    assert home_pose(docked) == Pose(125.0, 75.0, 90.0)
+    seen = replace(docked, robot=Pose(12.0, 34.0, -45.0))
+    assert home_pose(seen) == Pose(12.0, 34.0, -45.0)
