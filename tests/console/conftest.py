@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import shutil
+import tempfile
 from collections import deque
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -197,6 +200,36 @@ def bfs_path(
     while prev[path[-1]] is not None:
         path.append(prev[path[-1]])  # type: ignore[arg-type]
     return path[::-1]
+
+
+@pytest.fixture
+def sock_dir() -> Iterator[Path]:
+    # Short: a Unix socket path must fit in 108 bytes, pytest's tmp_path may not.
+    d = Path(tempfile.mkdtemp(prefix="fw-"))
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.fixture
+async def system() -> AsyncIterator[Any]:
+    """The simulated field, composed as `serve` composes it (no store, no auto-dispatch)."""
+    from console.compose import build_simulated
+
+    sysm = build_simulated(20.0, store=False, settings={"auto_dispatch": False})
+    await sysm.start()
+    yield sysm
+    await sysm.close()
+
+
+@pytest.fixture
+async def service(system: Any, sock_dir: Path) -> AsyncIterator[Any]:
+    """The control socket on `system`'s engine."""
+    from console.service import Service
+
+    svc = Service(system.engine, sock_dir / "fw.sock")
+    await svc.start()
+    yield svc
+    await svc.stop()
 
 
 @pytest.fixture

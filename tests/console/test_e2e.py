@@ -7,12 +7,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -32,13 +30,6 @@ pytestmark = pytest.mark.timeout(120)
 WAIT_S = 40.0
 ROOT = Path(__file__).resolve().parents[2]
 Event = dict[str, Any]
-
-
-@pytest.fixture
-def sock_dir() -> Iterator[Path]:
-    d = Path(tempfile.mkdtemp(prefix="fw-"))  # short: Unix socket paths are limited
-    yield d
-    shutil.rmtree(d, ignore_errors=True)
 
 
 class Watch:

@@ -8,17 +8,14 @@ import asyncio
 import contextlib
 import json
 import os
-import shutil
 import socket
 import stat
-import tempfile
-from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from console.compose import System, build_simulated
+from console.compose import System
 from console.service import Service
 from console.socket_client import ServiceUnavailable, SocketClient, reconnecting
 from core.errors import InputError
@@ -26,30 +23,6 @@ from core.sensors import SensorSample
 
 pytestmark = pytest.mark.timeout(60)
 WAIT_S = 10.0
-
-
-@pytest.fixture
-def sock_dir() -> Iterator[Path]:
-    # Short: a Unix socket path must fit in 108 bytes, pytest's tmp_path may not.
-    d = Path(tempfile.mkdtemp(prefix="fw-"))
-    yield d
-    shutil.rmtree(d, ignore_errors=True)
-
-
-@pytest.fixture
-async def system() -> AsyncIterator[System]:
-    sysm = build_simulated(20.0, store=False, settings={"auto_dispatch": False})
-    await sysm.start()
-    yield sysm
-    await sysm.close()
-
-
-@pytest.fixture
-async def service(system: System, sock_dir: Path) -> AsyncIterator[Service]:
-    svc = Service(system.engine, sock_dir / "fw.sock")
-    await svc.start()
-    yield svc
-    await svc.stop()
 
 
 class Raw:

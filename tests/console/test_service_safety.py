@@ -20,7 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,7 @@ import pytest
 from conftest import PushFeed, StepRobot, small_map
 
 import console.socket_client as socket_client
-from console.compose import System, build_simulated
+from console.compose import System
 from console.service import Service, default_socket_path
 from console.socket_client import ServiceUnavailable, SocketClient, UntrustedSocket
 from core.clock import ManualClock
@@ -43,30 +43,6 @@ WAIT_S = 10.0
 ESTOP_S = 5.0
 """Wall-time bound on an e-stop's reply."""
 OTHER_UID = 12345
-
-
-@pytest.fixture
-def sock_dir() -> Iterator[Path]:
-    # Short: a Unix socket path must fit in 108 bytes, pytest's tmp_path may not.
-    d = Path(tempfile.mkdtemp(prefix="fw-"))
-    yield d
-    shutil.rmtree(d, ignore_errors=True)
-
-
-@pytest.fixture
-async def system() -> AsyncIterator[System]:
-    sysm = build_simulated(20.0, store=False, settings={"auto_dispatch": False})
-    await sysm.start()
-    yield sysm
-    await sysm.close()
-
-
-@pytest.fixture
-async def service(system: System, sock_dir: Path) -> AsyncIterator[Service]:
-    svc = Service(system.engine, sock_dir / "fw.sock")
-    await svc.start()
-    yield svc
-    await svc.stop()
 
 
 class SlowRig:
