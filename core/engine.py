@@ -66,6 +66,7 @@ from core.sensors import (
 )
 from core.store_queue import NoHistory, RunBlocking, StoreQueue
 from core.subscription import Subscription
+from core.trend import add_point
 from core.trip import (
     FINAL_STATES,
     MissionKind,
@@ -733,12 +734,13 @@ class Engine:
         for r, ch in changes:
             sub = self._subs[r.subfield]
             sub.sensor_v = r.sensor_v
-            if r.vwc_pct is not None and (
-                not sub.history or r.time_s - sub.history[-1][0] >= self.settings.history_step_s
-            ):
-                sub.history.append((r.time_s, r.vwc_pct))
-                while len(sub.history) > self.settings.history_len:
-                    sub.history.popleft()
+            add_point(
+                sub.history,
+                r.time_s,
+                r.vwc_pct,
+                self.settings.history_step_s,
+                self.settings.history_len,
+            )
             self._publish(
                 ReadingEvent(
                     r.time_s,

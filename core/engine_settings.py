@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from core.sensors import AlarmPolicy
+from core.trend import TREND_POINTS, TREND_STEP_S
 
 if TYPE_CHECKING:
     from core.config import Config
@@ -43,8 +44,9 @@ class EngineSettings:
     soil) gets a correcting leg."""
     tick_s: float = 1.0
     """Period of the housekeeping task (stale readings, cooldown expiry, battery, heartbeat)."""
-    history_step_s: float = 60.0
-    history_len: int = 240
+    history_step_s: float = TREND_STEP_S
+    history_len: int = TREND_POINTS
+    """The snapshot's per-subfield trend (core.trend's rule)."""
     subscriber_queue: int = 10_000
     """Events a subscriber may have unread before it is dropped."""
     batch_max: int = 2000
