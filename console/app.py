@@ -29,12 +29,13 @@ from console.client import EngineClient, Message
 from console.screens.confirm import ConfirmScreen
 from console.screens.history import HistoryScreen
 from console.screens.too_small import TooSmallScreen, too_small
+from console.state import ConsoleState
 from console.widgets.event_log import EventLog
 from console.widgets.field_map import FieldMapPanel
-from console.widgets.model import MOVING_STATES, ConsoleState, Inspection
 from console.widgets.robot import RobotPanel
 from console.widgets.sensors import SensorsHeader, SensorsTable
 from console.widgets.status import StatusLine, clock_text
+from core.protocol import MOVING_STATES, InspectionResult, MessageError, inspection_from_message
 
 ClientFactory = Callable[[], EngineClient]
 STOPPED_STATES = frozenset({"estopped", "fault"})
@@ -508,18 +509,20 @@ class FieldwatchApp(App[int]):
     def action_history(self) -> None:
         self.push_screen(HistoryScreen(self._load_history))
 
-    async def _load_history(self) -> list[Inspection] | None:
+    async def _load_history(self) -> list[InspectionResult] | None:
         reply = await self.send({"cmd": "history", "limit": 200})
         if reply is None:
             return None
         if not reply.get("ok"):
             # An engine without stored history: show what this session has heard.
             return list(self.state.inspections)
-        return [
-            Inspection.from_message(m)
-            for m in reply.get("inspections") or ()
-            if isinstance(m, dict)
-        ]
+        results = []
+        for m in reply.get("inspections") or ():
+            try:
+                results.append(inspection_from_message(m))
+            except MessageError:
+                continue  # one unreadable entry hides only itself
+        return results
 
     async def action_quit(self) -> None:
         """Leave the console. An attached console only disconnects: the service keeps running.

@@ -122,10 +122,12 @@ def path_to_commands(
 
 
 def command_to_dict(command: Command) -> dict[str, Any]:
-    """The JSON form of a command: {"op": "rotate", "deg": x} or {"op": "forward", "mm": x}."""
+    """The JSON form of a command: {"op": "rotate", "deg": x} or {"op": "forward", "mm": x}.
+
+    The one form: the control protocol, `plan --json` and `robot --json` all write this."""
     if isinstance(command, Rotate):
-        return {"op": "rotate", "deg": command.deg}
-    return {"op": "forward", "mm": command.mm}
+        return {"op": "rotate", "deg": float(command.deg)}
+    return {"op": "forward", "mm": float(command.mm)}
 
 
 def command_from_dict(data: dict[str, Any]) -> Command:

@@ -6,7 +6,7 @@ import asyncio
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
-from core.events import Message
+from core.protocol import Message
 
 
 class Subscription:

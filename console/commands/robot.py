@@ -15,7 +15,7 @@ from console.output import print_json
 from core.devices import MoveOutcome
 from core.errors import DeviceError, InputError
 from core.grid import Pose
-from core.motion import Forward, Rotate
+from core.motion import Forward, Rotate, command_to_dict
 from core.robot import RobotSpec
 from hardware.firebird import FirebirdDriver
 from hardware.serialport import SerialLink
@@ -123,13 +123,8 @@ def _pose_json(pose: Pose) -> dict[str, float]:
 
 
 def _move_json(outcome: MoveOutcome) -> dict[str, Any]:
-    cmd = outcome.command
-    if isinstance(cmd, Forward):
-        command: dict[str, Any] = {"op": "forward", "mm": cmd.mm}
-    else:
-        command = {"op": "rotate", "deg": cmd.deg}
     return {
-        "command": command,
+        "command": command_to_dict(outcome.command),
         "done": round(outcome.done, 2),
         "completed": outcome.completed,
         "reason": outcome.reason,

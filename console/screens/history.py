@@ -11,11 +11,11 @@ from textual.binding import Binding, BindingType
 from textual.screen import Screen
 from textual.widgets import DataTable, Footer, Static
 
-from console.widgets.model import Inspection
 from console.widgets.sensors import VERDICT_STYLE
 from console.widgets.status import clock_text
+from core.protocol import InspectionResult
 
-Loader = Callable[[], Awaitable[list[Inspection] | None]]
+Loader = Callable[[], Awaitable[list[InspectionResult] | None]]
 # Widths add up to 78 with the cell padding: the table fits 80 columns without scrolling.
 COLUMNS = (
     ("time", "Time", 8),
@@ -33,12 +33,12 @@ def _pct(v: float | None) -> str:
     return f"{v:.1f}" if v is not None else "—"
 
 
-def viewpoint_values(result: Inspection) -> str:
+def viewpoint_values(result: InspectionResult) -> str:
     """Each viewpoint's VWC in order, e.g. `14.0 15.2 13.9`."""
     return " ".join(_pct(v.vwc_pct) for v in result.viewpoints) or "—"
 
 
-def viewpoint_detail(result: Inspection) -> str:
+def viewpoint_detail(result: InspectionResult) -> str:
     """One line per viewpoint: cell, VWC and mean grey level."""
     if not result.viewpoints:
         return f"{result.subfield}: no viewpoint values"
@@ -50,7 +50,7 @@ def viewpoint_detail(result: Inspection) -> str:
     return "\n".join(lines)
 
 
-def history_row(result: Inspection) -> tuple[Text, ...]:
+def history_row(result: InspectionResult) -> tuple[Text, ...]:
     """The table cells of one result, in COLUMNS order (pure)."""
     rng = (
         f"{_pct(result.min_vwc_pct)}–{_pct(result.max_vwc_pct)}"
@@ -85,7 +85,7 @@ class HistoryScreen(Screen[None]):
     def __init__(self, loader: Loader) -> None:
         super().__init__()
         self._loader = loader
-        self.results: list[Inspection] = []
+        self.results: list[InspectionResult] = []
         """What the table shows, newest first."""
 
     def compose(self) -> ComposeResult:
@@ -111,7 +111,7 @@ class HistoryScreen(Screen[None]):
             return
         self.show(results)
 
-    def show(self, results: Sequence[Inspection]) -> None:
+    def show(self, results: Sequence[InspectionResult]) -> None:
         self.results = sorted(results, key=lambda r: r.time_s or 0.0, reverse=True)
         table = self.query_one("#history", DataTable)
         table.clear()

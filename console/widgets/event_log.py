@@ -12,7 +12,7 @@ from textual.geometry import Size
 from textual.scroll_view import ScrollView
 from textual.strip import Strip
 
-from console.widgets.model import LOG_LINES, LogLine
+from console.state import LOG_LINES, LogLine
 from console.widgets.status import clock_text
 from console.widgets.wrap import glue_units, wrap
 

@@ -12,7 +12,7 @@ from textual.events import Resize
 from textual.widgets import Static
 
 from console.maprender import STATE_STYLES, render_map
-from console.widgets.model import ConsoleState
+from console.state import ConsoleState
 from console.widgets.wrap import GLUE, glue_units, join_lines, wrap
 from core.grid import FieldMap, field_map_from_dict
 from core.planner import trace

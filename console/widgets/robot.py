@@ -8,8 +8,9 @@ from rich.text import Text
 from textual.events import Resize
 from textual.widgets import Static
 
-from console.widgets.model import ConsoleState, mission_names
+from console.state import ConsoleState, mission_names
 from console.widgets.wrap import GLUE, glue, join_lines, unglue, wrap
+from core.motion import Command, Rotate
 
 ROBOT_STYLE = {
     "idle": "green",
@@ -25,6 +26,15 @@ LOW_BATTERY_V = 10.5
 
 LABEL = 9
 """Width of the labels (`State    `): continuation lines start under the values."""
+
+
+def format_command(command: Command | None) -> str | None:
+    """`forward 250 mm` or `rotate -90°`; None when there is none."""
+    if command is None:
+        return None
+    if isinstance(command, Rotate):
+        return f"rotate {command.deg:+.0f}°"
+    return f"forward {command.mm:.0f} mm"
 
 
 def _chunk(text: str, style: str = "") -> Text:
@@ -72,9 +82,10 @@ def robot_lines(state: ConsoleState) -> list[Text]:
         if mission.legs:
             out.append("  ")
             out.append_text(_chunk(f"leg {mission.leg or 0} of {mission.legs}", "bold"))
-        if mission.command:
+        command = format_command(robot.command)
+        if command:
             out.append("  ")
-            out.append_text(_chunk(mission.command))
+            out.append_text(_chunk(command))
     lines.append(out)
     queued = state.queued()
     if queued:

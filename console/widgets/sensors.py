@@ -18,13 +18,9 @@ from textual.scroll_view import ScrollView
 from textual.strip import Strip
 from textual.widget import Widget
 
-from console.widgets.model import (
-    HISTORY_STEP_S,
-    HISTORY_WINDOW_S,
-    ConsoleState,
-    Inspection,
-    SubfieldView,
-)
+from console.state import ConsoleState
+from core.protocol import LastInspection, SubfieldView
+from core.trend import TREND_POINTS, TREND_STEP_S
 
 BARS = "▁▂▃▄▅▆▇█"
 STATE_STYLE = {
@@ -51,6 +47,8 @@ COLUMNS = (
     ("insp", "Inspection", 18),
 )
 TREND_WIDTH = 10
+TREND_WINDOW_S = TREND_POINTS * TREND_STEP_S
+"""How far back a trend reaches: as far as the engine keeps it."""
 ID_WIDTH = COLUMNS[0][2]
 """The first column's width with no names to show."""
 
@@ -73,9 +71,9 @@ def sparkline(
     points: Iterable[tuple[float, float]],
     now_s: float | None,
     width: int = TREND_WIDTH,
-    window_s: float = HISTORY_WINDOW_S,
+    window_s: float = TREND_WINDOW_S,
     min_span: float = 5.0,
-    min_bucket_s: float = HISTORY_STEP_S,
+    min_bucket_s: float = TREND_STEP_S,
 ) -> str:
     """The trend of (time, value) points over the last `window_s` as `width` bar characters.
 
@@ -111,7 +109,7 @@ Cell = tuple[str, str]
 """(text, style) of one table cell."""
 
 
-def format_inspection(result: Inspection | None) -> Cell:
+def format_inspection(result: LastInspection | None) -> Cell:
     if result is None:
         return ("—", "dim")
     value = f" {result.mean_vwc_pct:.1f}%" if result.mean_vwc_pct is not None else ""
@@ -123,7 +121,7 @@ def trend_end(t: float) -> float:
 
     Bars stand on whole minutes, so a trend changes only when a reading comes or a minute
     passes, and it is the same whenever (and however often) it is drawn."""
-    return math.ceil(t / HISTORY_STEP_S) * HISTORY_STEP_S
+    return math.ceil(t / TREND_STEP_S) * TREND_STEP_S
 
 
 def _current(view: SubfieldView) -> tuple[float, float] | None:

@@ -3,16 +3,26 @@
 from __future__ import annotations
 
 import math
+import sys
+import time
+from pathlib import Path
 
 import pytest
 from conftest import event, iso, snapshot
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
+
+from test_engine import make_rig
+from test_engine_fixtures import sample
+
 from console.screens.history import history_row, viewpoint_detail, viewpoint_values
+from console.state import ConsoleState
 from console.widgets.event_log import log_text
-from console.widgets.model import ConsoleState, Inspection, format_command, parse_time
-from console.widgets.robot import robot_text
+from console.widgets.robot import format_command, robot_text
 from console.widgets.sensors import BARS, format_age, sensor_cells, sparkline
 from console.widgets.status import clock_text, status_text
+from core.motion import Forward, Rotate
+from core.protocol import inspection_from_message, parse_time
 
 
 def state_after(*messages: dict) -> ConsoleState:
@@ -84,6 +94,45 @@ def test_a_live_sensors_trend_ends_with_its_current_reading_whenever_it_is_drawn
     assert next(iter(trends.values()))[-1] != " "
 
 
+async def test_a_console_attached_after_n_readings_draws_the_engines_trend() -> None:
+    # An engine fed a reading every 31 s for almost 5 h keeps every other one (a point is a
+    # minute or more after the last) and the last 240 of those; a console attached after
+    # 2 h, fed the readings that follow, holds what the engine's own snapshot then holds.
+    rig = await make_rig(None)
+    spec = rig.specs["S1"]
+    s = ConsoleState()
+    seen = 0
+    for k in range(560):
+        if k == 250:
+            s.apply(rig.engine.snapshot_message())
+            seen = len(rig.events)
+        rig.feed.push(sample(spec, 30.0 + (k % 7), rig.clock.now()))
+        await rig.clock.sleep(31.0)
+    for e in rig.events[seen:]:
+        s.apply(e)
+    (engine_s1,) = [v for v in rig.engine.snapshot_message()["subfields"] if v["id"] == "S1"]
+    expected = [(parse_time(t), v) for t, v in engine_s1["history"]]
+    assert len(expected) == 240 and expected[-1][0] - expected[0][0] == 239 * 62.0
+    assert list(s.subfields["S1"].history) == expected
+    await rig.engine.stop()
+
+
+def test_a_time_without_a_zone_is_utc_whatever_the_local_zone(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv("TZ", "America/New_York")
+    time.tzset()
+    try:
+        snap = snapshot()
+        snap["time"] = "2026-06-01T10:00:05.250"  # no `Z`
+        s = ConsoleState()
+        s.apply(snap)
+        assert s.now_s == pytest.approx(1780308005.25)
+    finally:
+        monkeypatch.undo()
+        time.tzset()
+
+
 # -- small formatters --------------------------------------------------------------------
 
 
@@ -104,8 +153,8 @@ def test_format_age(age: float | None, text: str) -> None:
 
 
 def test_format_command_and_times() -> None:
-    assert format_command({"op": "forward", "mm": 250.0}) == "forward 250 mm"
-    assert format_command({"op": "rotate", "deg": -90.0}) == "rotate -90°"
+    assert format_command(Forward(250.0)) == "forward 250 mm"
+    assert format_command(Rotate(-90.0)) == "rotate -90°"
     assert format_command(None) is None
     assert parse_time("2026-06-01T10:00:05.250Z") == pytest.approx(1780308005.25)
     assert parse_time("garbage") is None
@@ -204,6 +253,7 @@ def test_finished_mission_leaves_no_path_and_the_verdict_reaches_the_row() -> No
             min_vwc_pct=12.0,
             max_vwc_pct=16.1,
             sensor_vwc_pct=15.3,
+            threshold_pct=20.0,
             viewpoints=[{"cell": [5, 7], "vwc_pct": 14.0, "mean_gray": 106.1}],
         ),
         event("mission", 30, id=3, state="finished", subfields=["S1"]),
@@ -270,9 +320,10 @@ def test_take_changes_reports_rows_and_panels_once() -> None:
 
 
 def test_history_row_lists_every_viewpoint_value() -> None:
-    result = Inspection.from_message(
+    result = inspection_from_message(
         {
             "time": iso(30),
+            "threshold_pct": 20.0,
             "mission": 4,
             "subfield": "S2",
             "verdict": "false-alarm",
