@@ -31,7 +31,10 @@ from core.clock import Clock, SystemClock
 from core.devices import Camera, HistoryStore, MoveOutcome, RobotLink, SensorFeed
 from core.engine_settings import EngineSettings
 from core.errors import DeviceError, FieldwatchError, InputError, PlanError
-from core.events import (
+from core.grid import Cell, FieldMap, Pose, field_map_to_dict, home_pose
+from core.mission import InspectionResult, Leg, Stop, Trip, ViewpointValue
+from core.motion import Command, normalize_deg
+from core.protocol import (
     ActiveMission,
     AlarmEvent,
     EngineState,
@@ -52,9 +55,6 @@ from core.events import (
     inspection_fields,
     snapshot_message,
 )
-from core.grid import Cell, FieldMap, Pose, field_map_to_dict, home_pose
-from core.mission import InspectionResult, Leg, Stop, Trip, ViewpointValue
-from core.motion import Command, normalize_deg
 from core.safety import EstopLatch
 from core.sensors import (
     AlarmChange,
