@@ -20,7 +20,7 @@ from core.protocol.events import (
     inspection_fields,
     inspection_from_message,
 )
-from core.protocol.fields import cells_message, parse_time, pose_message
+from core.protocol.fields import parse_time
 from core.protocol.snapshot import (
     IDLE_ROBOT,
     ActiveMission,
@@ -103,12 +103,10 @@ __all__ = [
     "SubfieldView",
     "Verdict",
     "ViewpointValue",
-    "cells_message",
     "event_from_message",
     "inspection_fields",
     "inspection_from_message",
     "mission_state",
     "parse_time",
-    "pose_message",
     "snapshot_message",
 ]

@@ -11,7 +11,7 @@ from core.mission import InspectionResult, ViewpointValue
 from core.motion import Command
 from core.protocol.fields import (
     cell_json,
-    cells_message,
+    cells_json,
     command_json,
     event_json,
     mapping,
@@ -19,7 +19,7 @@ from core.protocol.fields import (
     need_state,
     need_time,
     one_of,
-    pose_message,
+    pose_json,
     read_cell,
     read_cells,
     read_command,
@@ -141,13 +141,13 @@ class MissionEvent:
             id=self.id,
             state=self.state,
             subfields=list(self.subfields),
-            path=cells_message(self.path),
+            path=cells_json(self.path),
             leg=self.leg,
             legs=self.legs,
             command=command_json(self.command),
             reason=self.reason,
-            viewpoints=cells_message(self.viewpoints),
-            leg_path=cells_message(self.leg_path),
+            viewpoints=cells_json(self.viewpoints),
+            leg_path=cells_json(self.leg_path),
         )
 
     @classmethod
@@ -183,7 +183,7 @@ class RobotEvent:
             "robot",
             self.time_s,
             state=self.state,
-            pose=pose_message(self.pose),
+            pose=pose_json(self.pose),
             cell=cell_json(self.cell),
             battery_v=rounded(self.battery_v),
             mission=self.mission,

@@ -12,12 +12,14 @@ from core.grid import Cell, Pose
 from core.motion import Command, command_from_dict, command_to_dict
 from core.protocol.states import Message, MessageError
 
+# --- writing: each part's JSON form -------------------------------------------------------------
+
 
 def command_json(command: Command | None) -> Message | None:
     return None if command is None else command_to_dict(command)
 
 
-def pose_message(pose: Pose | None) -> Message | None:
+def pose_json(pose: Pose | None) -> Message | None:
     if pose is None:
         return None
     return {
@@ -27,7 +29,7 @@ def pose_message(pose: Pose | None) -> Message | None:
     }
 
 
-def cells_message(cells: Sequence[Cell]) -> list[list[int]]:
+def cells_json(cells: Sequence[Cell]) -> list[list[int]]:
     return [[int(r), int(c)] for r, c in cells]
 
 

@@ -11,7 +11,7 @@ from core.grid import Cell, Pose
 from core.motion import Command
 from core.protocol.fields import (
     cell_json,
-    cells_message,
+    cells_json,
     command_json,
     iso_or_none,
     mapping,
@@ -20,7 +20,7 @@ from core.protocol.fields import (
     need_time,
     one_of,
     parse_time,
-    pose_message,
+    pose_json,
     read_cell,
     read_cells,
     read_command,
@@ -46,6 +46,8 @@ from core.protocol.states import (
 
 @dataclass(frozen=True)
 class LastInspection:
+    """A subfield's latest verdict, as its snapshot row carries it."""
+
     verdict: str
     mean_vwc_pct: float | None
     time_s: float
@@ -194,10 +196,10 @@ class ActiveMission:
             "subfields": list(self.subfields),
             "leg": self.leg,
             "legs": self.legs,
-            "path": cells_message(self.path),
-            "driven": cells_message(self.driven),
-            "viewpoints": cells_message(self.viewpoints),
-            "leg_path": cells_message(self.leg_path),
+            "path": cells_json(self.path),
+            "driven": cells_json(self.driven),
+            "viewpoints": cells_json(self.viewpoints),
+            "leg_path": cells_json(self.leg_path),
         }
 
     @classmethod
@@ -229,7 +231,7 @@ class RobotView:
         m = self.mission
         return {
             "state": self.state,
-            "pose": pose_message(self.pose),
+            "pose": pose_json(self.pose),
             "cell": cell_json(self.cell),
             "battery_v": rounded(self.battery_v),
             "mission": None if m is None else m.to_message(),
