@@ -130,12 +130,12 @@ def test_batch_is_one_transaction_all_or_nothing(store: Store) -> None:
 
 def test_add_batch_writes_readings_alarms_and_events_in_one_commit(store: Store) -> None:
     statements: list[str] = []
-    store._conn.set_trace_callback(statements.append)
+    store._db.conn.set_trace_callback(statements.append)
     change = AlarmChange("S1", "ok", "dry", 5.0, 12.0)
     store.add_batch(
         [reading("S1", float(t)) for t in range(5)], [change], [("alarm", 5.0, {"s": "S1"})]
     )
-    store._conn.set_trace_callback(None)
+    store._db.conn.set_trace_callback(None)
     assert [s for s in statements if s.strip().upper() == "COMMIT"] == ["COMMIT"]
     assert len(store.readings()) == 5
     assert store.alarms() == [change]

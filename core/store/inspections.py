@@ -1,0 +1,244 @@
+"""Inspection results with their viewpoints, and the camera frames saved beside the database
+as PNG files: records, rows, queries."""
+
+from __future__ import annotations
+
+import os
+import re
+import sqlite3
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Protocol
+
+import cv2
+import numpy as np
+
+from core.grid import Cell
+from core.paths import FRAMES_DIR
+from core.store.db import Db, real, since_clause
+from core.store.errors import StoreError
+
+Verdict = Literal["confirmed", "false-alarm", "ok", "incomplete"]
+
+VERDICTS: tuple[str, ...] = ("confirmed", "false-alarm", "ok", "incomplete")
+
+_SAFE_NAME = re.compile(r"[^A-Za-z0-9_-]+")
+
+
+class ViewpointLike(Protocol):
+    """What `add_inspection` reads from each viewpoint (core.mission.ViewpointValue fits)."""
+
+    cell: Cell
+    vwc_pct: float | None
+    mean_gray: float | None
+    soil_fraction: float | None
+    in_range: bool
+    reason: str | None
+
+
+class InspectionLike(Protocol):
+    """What `add_inspection` reads from a result (core.mission.InspectionResult fits)."""
+
+    mission: int | None
+    subfield: str
+    verdict: str
+    mean_vwc_pct: float | None
+    min_vwc_pct: float | None
+    max_vwc_pct: float | None
+    viewpoints: Sequence[ViewpointLike]
+    sensor_vwc_pct: float | None
+    time_s: float
+    threshold_pct: float | None
+    reason: str | None
+
+
+@dataclass(frozen=True)
+class StoredViewpoint:
+    """What one viewpoint of a stored inspection saw, and its saved frame."""
+
+    cell: Cell
+    vwc_pct: float | None
+    mean_gray: float | None
+    soil_fraction: float | None
+    in_range: bool
+    reason: str | None
+    frame: Path | None
+    """The camera frame saved as PNG, None when there was none."""
+
+
+@dataclass(frozen=True)
+class StoredInspection:
+    """An inspection result as stored, with its row id and frame files."""
+
+    id: int
+    mission: int | None
+    subfield: str
+    verdict: Verdict
+    mean_vwc_pct: float | None
+    min_vwc_pct: float | None
+    max_vwc_pct: float | None
+    sensor_vwc_pct: float | None
+    """The sensor reading that raised the alarm (or was current when asked)."""
+    threshold_pct: float | None
+    reason: str | None
+    viewpoints: tuple[StoredViewpoint, ...]
+    time_s: float
+
+
+def _encode_png(frame: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(frame))
+    if not ok:
+        raise ValueError(f"frame of shape {frame.shape} / {frame.dtype} cannot be saved as PNG")
+    return data.tobytes()
+
+
+def _frame_name(mission: int | None, subfield: str, inspection: int, index: int) -> str:
+    m = "none" if mission is None else f"{mission:06d}"
+    s = _SAFE_NAME.sub("_", subfield) or "_"
+    return f"m{m}-{s}-i{inspection:06d}-v{index + 1}.png"
+
+
+def _save_file(path: Path, data: bytes, *, durable: bool) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+        if durable:
+            fd = os.open(path.parent, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise StoreError(f"{path}: cannot save the frame ({exc.strerror})") from None
+
+
+def _unlink(paths: Iterable[Path]) -> None:
+    for p in paths:
+        p.unlink(missing_ok=True)
+
+
+def add_inspection(
+    db: Db,
+    frames_dir: Path,
+    result: InspectionLike,
+    frames: Sequence[np.ndarray | None],
+    *,
+    durable: bool,
+) -> int:
+    """See `Store.add_inspection`; `durable` syncs each frame file and its directory."""
+    if result.verdict not in VERDICTS:
+        raise ValueError(f"verdict {result.verdict!r}: expected one of {', '.join(VERDICTS)}")
+    viewpoints = list(result.viewpoints)
+    if frames and len(frames) != len(viewpoints):
+        raise ValueError(f"{len(frames)} frames for {len(viewpoints)} viewpoints")
+    # Encode before taking the write lock: PNG compression is the slow part.
+    pngs = [None if f is None else _encode_png(f) for f in frames] or [None] * len(viewpoints)
+    written: list[Path] = []
+    try:
+        with db.tx() as conn:
+            cur = conn.execute(
+                "INSERT INTO inspections (mission, subfield, verdict, mean_vwc_pct,"
+                " min_vwc_pct, max_vwc_pct, sensor_vwc_pct, threshold_pct, reason, time)"
+                " VALUES (?,?,?,?,?,?,?,?,?,?)",
+                (
+                    result.mission,
+                    result.subfield,
+                    result.verdict,
+                    real(result.mean_vwc_pct),
+                    real(result.min_vwc_pct),
+                    real(result.max_vwc_pct),
+                    real(result.sensor_vwc_pct),
+                    real(getattr(result, "threshold_pct", None)),
+                    getattr(result, "reason", None),
+                    float(result.time_s),
+                ),
+            )
+            inspection = int(cur.lastrowid or 0)
+            for k, (vp, png) in enumerate(zip(viewpoints, pngs, strict=True)):
+                name = None
+                if png is not None:
+                    name = _frame_name(result.mission, result.subfield, inspection, k)
+                    _save_file(frames_dir / name, png, durable=durable)
+                    written.append(frames_dir / name)
+                conn.execute(
+                    "INSERT INTO viewpoints (inspection, idx, row, col, vwc_pct, mean_gray,"
+                    " soil_fraction, in_range, reason, frame) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                    (
+                        inspection,
+                        k,
+                        int(vp.cell[0]),
+                        int(vp.cell[1]),
+                        real(vp.vwc_pct),
+                        real(getattr(vp, "mean_gray", None)),
+                        real(getattr(vp, "soil_fraction", None)),
+                        int(bool(getattr(vp, "in_range", True))),
+                        getattr(vp, "reason", None),
+                        None if name is None else f"{FRAMES_DIR}/{name}",
+                    ),
+                )
+    except sqlite3.IntegrityError as exc:
+        _unlink(written)
+        raise ValueError(str(exc)) from None
+    except BaseException:
+        _unlink(written)
+        raise
+    return inspection
+
+
+def inspections(
+    db: Db, since: float | None = None, limit: int | None = None
+) -> list[StoredInspection]:
+    where, params = since_clause(since)
+    sql = (
+        "SELECT id, mission, subfield, verdict, mean_vwc_pct, min_vwc_pct, max_vwc_pct,"
+        " sensor_vwc_pct, threshold_pct, reason, time"
+        f" FROM inspections{where} ORDER BY time DESC, id DESC"
+    )
+    if limit is not None:
+        sql += " LIMIT ?"
+        params = (*params, max(0, int(limit)))
+    heads = list(db.query(sql, params))
+    heads.reverse()
+    if not heads:
+        return []
+    ids = [h[0] for h in heads]
+    vps: dict[int, list[StoredViewpoint]] = {i: [] for i in ids}
+    # Chunked so a large export never exceeds SQLite's limit on bound parameters.
+    for start in range(0, len(ids), 500):
+        chunk = ids[start : start + 500]
+        cur = db.query(
+            "SELECT inspection, row, col, vwc_pct, mean_gray, soil_fraction, in_range,"
+            " reason, frame FROM viewpoints"
+            f" WHERE inspection IN ({', '.join('?' * len(chunk))}) ORDER BY inspection, idx",
+            chunk,
+        )
+        for r in cur:
+            frame = None if r[8] is None else db.path.parent / r[8]
+            vps[r[0]].append(
+                StoredViewpoint((r[1], r[2]), r[3], r[4], r[5], bool(r[6]), r[7], frame)
+            )
+    return [
+        StoredInspection(
+            id=h[0],
+            mission=h[1],
+            subfield=h[2],
+            verdict=h[3],
+            mean_vwc_pct=h[4],
+            min_vwc_pct=h[5],
+            max_vwc_pct=h[6],
+            sensor_vwc_pct=h[7],
+            threshold_pct=h[8],
+            reason=h[9],
+            viewpoints=tuple(vps[h[0]]),
+            time_s=h[10],
+        )
+        for h in heads
+    ]
