@@ -15,6 +15,7 @@ from importlib import import_module
 from typing import Any
 
 from console import lifecycle
+from core.checks import Check
 from core.config import checked_value, setting_value
 from core.errors import ConfigError, FieldwatchError, InputError
 
@@ -50,28 +51,23 @@ def setting(key: str) -> Callable[[str], Any]:
     so `--min-white 0` is refused with the words a `min_white = 0` in the file gets:
     `argument --min-white: 0 is not valid, expected a fraction in (0, 1]`.
     """
-
-    def parse(text: str) -> Any:
-        try:
-            return setting_value(key, _number_or_text(text))
-        except ConfigError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    parse.__name__ = key.rpartition(".")[2]  # argparse names the type in some messages
-    return parse
+    return _argparse_type(lambda value: setting_value(key, value), key.rpartition(".")[2])
 
 
-def checked(check: Callable[[Any], str | None], kind: type = float) -> Callable[[str], Any]:
-    """An argparse `type`: a `kind` passing a config check (e.g. `core.config.positive`), for
+def checked(check: Check, kind: type = float) -> Callable[[str], Any]:
+    """An argparse `type`: a `kind` passing a check of `core.checks` (e.g. `positive`), for
     options no config key sets; refused in the config's words, as `setting` does."""
+    return _argparse_type(lambda value: checked_value(value, kind, check), kind.__name__)
 
+
+def _argparse_type(convert: Callable[[Any], Any], name: str) -> Callable[[str], Any]:
     def parse(text: str) -> Any:
         try:
-            return checked_value(_number_or_text(text), kind, check)
+            return convert(_number_or_text(text))
         except ConfigError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
 
-    parse.__name__ = kind.__name__
+    parse.__name__ = name  # argparse names the type in some messages
     return parse
 
 

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import Protocol
 
+from core.checks import positive, require
 from core.errors import InputError
 
 # 2026-01-01T00:00:00Z: where a ManualClock starts unless told otherwise, so ISO times look real.
@@ -75,8 +76,7 @@ class ScaledClock:
     """
 
     def __init__(self, speed: float = 1.0, start: float | None = None) -> None:
-        if not speed > 0:
-            raise ValueError(f"speed must be positive, got {speed!r}")
+        require("speed", speed, positive)
         self.speed = float(speed)
         self._origin = time.time() if start is None else float(start)
         self._mono0 = time.monotonic()

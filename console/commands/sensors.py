@@ -12,8 +12,8 @@ from typing import Any
 
 from console.cli import checked, setting
 from console.output import print_json
+from core.checks import positive
 from core.clock import iso_utc
-from core.config import positive
 from core.errors import InputError
 from core.sensors import SensorSample, SensorSpec, convert, find_spec
 from hardware.sensor_feed import MODES, FeedStats, XBeeSensorFeed

@@ -16,7 +16,8 @@ from typing import Any
 import pytest
 import tomli_w
 
-from core.config import checked_value, load_config, positive, setting_value
+from core.checks import positive
+from core.config import checked_value, load_config, setting_value
 from core.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
