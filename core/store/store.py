@@ -26,7 +26,19 @@ from core.store.readings import INSERT_ALARM, INSERT_READING, alarm_row, reading
 
 
 class Store:
-    """The fieldwatch database; open it with `Store.open`."""
+    """The fieldwatch database; open it with `Store.open`.
+
+    Times are stored as epoch seconds (REAL, UTC) from the engine's clock: they sort and compare
+    exactly, index cheaply and never carry a time zone; `core.clock.iso_utc` and `parse_iso`
+    convert at the edges (export, command line). The database runs in WAL mode with
+    `synchronous=FULL`, so a write that has returned (the engine's acknowledgement) is on disk
+    and survives a power cut, not only a crash of the process; `add_readings` puts a whole batch
+    in one transaction, which is how high reading rates stay cheap (one sync per batch).
+
+    One `Store` is used by one task at a time (the engine); it may be handed to a worker thread
+    (`check_same_thread` is off) but must not be used from two threads at once. Other processes
+    (`fieldwatch export`) read concurrently through WAL with `readonly=True`.
+    """
 
     def __init__(
         self,
