@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from core import planner
 from core.errors import PlanError
+from core.planner import search
 
 ORTH = [(-1, 0), (1, 0), (0, -1), (0, 1)]
 DIAG = [(-1, -1), (-1, 1), (1, -1), (1, 1)]
@@ -100,7 +101,7 @@ def test_both_frontier_strategies_match_reference(
 ) -> None:
     # The BFS steps small frontiers in one batch and large ones a direction at a time;
     # force each strategy throughout.
-    monkeypatch.setattr(planner, "_SMALL_FRONTIER", small_frontier)
+    monkeypatch.setattr(search, "_SMALL_FRONTIER", small_frontier)
     rng = np.random.default_rng(7)
     grid = random_grid(rng, (120, 150), 0.8)
     start = (60, 75)
@@ -500,14 +501,14 @@ def test_corridors_match_reference(grid: np.ndarray, connectivity: int) -> None:
 
 def test_lanes_are_skipped_not_stepped(monkeypatch: pytest.MonkeyPatch) -> None:
     skipped: list[int] = []
-    jump = planner._Corridor.jump
+    jump = search._Corridor.jump
 
     def counting(self, *args):
         layers = jump(self, *args)
         skipped.append(layers)
         return layers
 
-    monkeypatch.setattr(planner._Corridor, "jump", counting)
+    monkeypatch.setattr(search._Corridor, "jump", counting)
     grid = switchback(120, 300, 6, 2)
     dist = planner.distance_field(grid, (0, 0))
     np.testing.assert_array_equal(dist, reference_bfs(grid, (0, 0), 8))

@@ -16,6 +16,7 @@ import pytest
 
 from core import planner
 from core.aerial import AerialParams, build_field_map
+from core.errors import PlanError
 from core.grid import FieldMap, Pose, field_map_from_dict, field_map_to_dict
 from core.mission import Stop, cell_ahead, plan_leg
 from core.motion import Forward, Rotate, replay
@@ -313,7 +314,7 @@ def test_fine_sight_on_a_hand_made_layer() -> None:
     assert not planner.fine_line_of_sight(fine, 4.0, (0, 0), (12, 12))
     path = [(k, k) for k in range(10)]
     assert planner.smooth_path(path, cells, fine=fine, fine_per_cell=4.0) == [(0, 0), (9, 9)]
-    with pytest.raises(planner.PlanError):
+    with pytest.raises(PlanError):
         planner.smooth_path(path, cells, fine=fine)
 
 
