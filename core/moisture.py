@@ -5,16 +5,12 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from core.errors import InputError
-
-if TYPE_CHECKING:
-    # Only for annotations: core.calibration imports this module to measure sample images.
-    from core.calibration import HsvBox, MaskRanges, Profile
+from core.soil_profile import HsvBox, MaskRanges, Profile
 
 WORK_PIXELS = 640 * 480
 """Larger frames are area-averaged down to at most this many pixels before measuring.

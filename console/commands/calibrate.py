@@ -10,10 +10,7 @@ from typing import Any
 
 from console.output import print_json
 from core.calibration import (
-    DEFAULT_CARD_GRAY,
-    NORMALIZATIONS,
     Fit,
-    Profile,
     default_profile,
     fit,
     profile_from_fit,
@@ -22,6 +19,7 @@ from core.calibration import (
     read_samples,
 )
 from core.errors import InputError
+from core.soil_profile import DEFAULT_CARD_GRAY, NORMALIZATIONS, Profile
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -12,10 +12,11 @@ import numpy as np
 
 from console.cli import setting
 from console.output import print_json
-from core.calibration import Profile, default_profile, load_profile
+from core.calibration import default_profile, load_profile
 from core.errors import InputError
 from core.imageio import read_image
 from core.moisture import CombinedReading, MoistureEstimate, combine, estimate
+from core.soil_profile import Profile
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -17,7 +17,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from core.calibration import DEFAULT_CARD_GRAY, DEFAULT_CARD_RECT
+from core.soil_profile import DEFAULT_CARD_GRAY, DEFAULT_CARD_RECT
 
 CardFault = Literal["shadow", "dirt"]
 

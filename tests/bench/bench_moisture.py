@@ -19,8 +19,9 @@ import cv2
 import numpy as np
 import pytest
 
-from core.calibration import Profile, default_profile
+from core.calibration import default_profile
 from core.moisture import estimate
+from core.soil_profile import Profile
 from hardware.sim.soil_image import render_soil
 
 REPEATS = 9

@@ -14,10 +14,6 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from core.calibration import (
-    FitStats,
-    HsvBox,
-    MaskRanges,
-    Profile,
     default_profile,
     fit,
     load_profile,
@@ -27,6 +23,7 @@ from core.calibration import (
     read_samples,
 )
 from core.errors import CalibrationError, InputError
+from core.soil_profile import FitStats, HsvBox, MaskRanges, Profile
 from hardware.sim.soil_image import render_soil
 
 TABLE2_SHARED = (

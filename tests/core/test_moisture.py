@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from core.calibration import HsvBox, default_profile
+from core.calibration import default_profile
 from core.errors import InputError
 from core.moisture import (
     BLANK,
@@ -24,6 +24,7 @@ from core.moisture import (
     measure,
     vwc_from_gray,
 )
+from core.soil_profile import HsvBox
 from hardware.sim.soil_image import SoilColour, render_soil
 
 PAPER = default_profile()

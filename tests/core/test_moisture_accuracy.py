@@ -7,8 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from core.calibration import Profile, default_profile, fit, profile_from_fit
+from core.calibration import default_profile, fit, profile_from_fit
 from core.moisture import estimate, measure
+from core.soil_profile import Profile
 from hardware.sim.soil_image import render_soil
 
 CAL_VWC = np.linspace(5.0, 50.0, 10)
