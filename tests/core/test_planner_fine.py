@@ -11,8 +11,10 @@ import dataclasses
 import itertools
 import math
 
+import networkx as nx
 import numpy as np
 import pytest
+from test_planner import grid_graph, segment_touches_square, valid_step
 
 from core import planner
 from core.aerial import AerialParams, build_field_map
@@ -318,10 +320,40 @@ def test_fine_sight_on_a_hand_made_layer() -> None:
         planner.smooth_path(path, cells, fine=fine)
 
 
+def clear_on_cells(grid: np.ndarray, a, b) -> bool:
+    """Whether every cell whose closed square the segment between centres meets is navigable
+    (exact clipping per cell, not the planner's supercover)."""
+    box = itertools.product(
+        range(max(min(a[0], b[0]) - 1, 0), min(max(a[0], b[0]) + 2, grid.shape[0])),
+        range(max(min(a[1], b[1]) - 1, 0), min(max(a[1], b[1]) + 2, grid.shape[1])),
+    )
+    return all(grid[r, c] for r, c in box if segment_touches_square(a, b, r, c))
+
+
 def test_a_map_without_the_fine_layer_is_unchanged() -> None:
+    """Without the fine layer a route is the plain cell-grid one: a shortest path to S2's
+    nearest viewpoint, smoothed into legs clear on the cells, each as long as they allow."""
     image, _truth = render_aerial(paper_scene())
     fmap = dataclasses.replace(build_field_map(image), free_fine=None, fine_mm_per_px=None)
+    grid = fmap.navigable
     p = planner.plan(fmap, fmap.dock, "S2", start_heading_deg=90.0, smooth=True)
-    for a, b in itertools.pairwise(p.path):
-        cells = planner.line_cells(a, b)
-        assert fmap.navigable[cells[:, 0], cells[:, 1]].all()
+    # The goal: the viewpoint of S2 nearest the dock in moves, by an independent search.
+    moves = nx.single_source_shortest_path_length(grid_graph(grid, 8), fmap.dock)
+    views = {(int(r), int(c)) for r, c in fmap.subfield("S2").viewpoints}
+    nearest = min(moves[v] for v in views if v in moves)
+    assert p.goal in views
+    assert moves[p.goal] == nearest == p.moves
+    # The grid path: legal moves from the dock, as many as the search says.
+    cells = list(p.grid_path)
+    assert cells[0] == fmap.dock and cells[-1] == p.goal and len(cells) == nearest + 1
+    assert all(valid_step(grid, a, b, 8) for a, b in itertools.pairwise(cells))
+    # The legs: cells of the grid path in its order, each clear on the cells and as long as
+    # the cells allow (the grid path's next cell is out of sight); fewer than its steps.
+    at = [cells.index(w) for w in p.path]
+    assert at[0] == 0 and at[-1] == len(cells) - 1
+    assert all(i < j for i, j in itertools.pairwise(at))
+    assert len(p.path) < len(cells)
+    for i, j in itertools.pairwise(at):
+        assert clear_on_cells(grid, cells[i], cells[j]), (cells[i], cells[j])
+        if j < len(cells) - 1:
+            assert not clear_on_cells(grid, cells[i], cells[j + 1]), (cells[i], cells[j + 1])
