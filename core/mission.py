@@ -1,25 +1,17 @@
-"""Missions as pure functions: viewpoints, trip order, legs between stops, and the verdict."""
+"""A mission's values and its verdict: stops, trips, legs, what a viewpoint saw, the report line."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from core import planner
-from core.errors import PlanError
-from core.grid import Cell, FieldMap, Pose, Subfield
-from core.motion import Command, Forward, Rotate, normalize_deg, path_to_commands
+from core.grid import Cell
+from core.motion import Command, Forward, Rotate
 
 Verdict = Literal["confirmed", "false-alarm", "ok", "incomplete"]
-
-# A pose this close to its cell's centre counts as on it: no correcting move first.
-ON_CENTRE_MM = 5.0
-# Turns smaller than this are not worth a command (the robot's turn resolution is ~4 deg).
-MIN_TURN_DEG = 0.5
 
 
 @dataclass(frozen=True)
@@ -95,227 +87,9 @@ class InspectionResult:
     """Why the verdict is `incomplete`, else None."""
 
 
-def choose_viewpoints(
-    subfield: Subfield,
-    k: int = 3,
-    *,
-    allowed: np.ndarray | None = None,
-) -> tuple[Cell, ...]:
-    """Up to `k` of the subfield's viewpoints spread along its border.
-
-    Farthest-point sampling: start from the viewpoint farthest from the centroid, then
-    repeatedly take the one farthest from those chosen. `allowed` (bool grid) filters the
-    candidates, e.g. to those reachable now. Deterministic: ties go to the earlier viewpoint.
-    """
-    cands = [tuple(map(int, v)) for v in subfield.viewpoints]
-    if allowed is not None:
-        cands = [v for v in cands if bool(allowed[v])]
-    if k <= 0 or not cands:
-        return ()
-    pts = np.asarray(cands, dtype=float)
-    centre = np.asarray(subfield.centroid, dtype=float)
-    first = int(np.argmax(((pts - centre) ** 2).sum(axis=1)))
-    chosen = [first]
-    nearest = ((pts - pts[first]) ** 2).sum(axis=1)
-    while len(chosen) < min(k, len(cands)):
-        nxt = int(np.argmax(nearest))
-        if nearest[nxt] <= 0:
-            break
-        chosen.append(nxt)
-        nearest = np.minimum(nearest, ((pts - pts[nxt]) ** 2).sum(axis=1))
-    return tuple(cands[i] for i in chosen)
-
-
-def face_heading(fmap: FieldMap, subfield: Subfield, cell: Cell) -> float:
-    """Heading (deg) from a viewpoint's centre to the nearest soil cell of the subfield."""
-    cells = np.asarray(subfield.cells, dtype=float).reshape(-1, 2)
-    if cells.size == 0:
-        target = np.asarray(subfield.centroid, dtype=float)
-    else:
-        d2 = ((cells - np.asarray(cell, dtype=float)) ** 2).sum(axis=1)
-        target = cells[int(np.argmin(d2))]
-    dr = float(target[0]) - cell[0]
-    dc = float(target[1]) - cell[1]
-    # Screen y grows downwards, so a heading h points along (cos h, -sin h) in (col, row).
-    return normalize_deg(math.degrees(math.atan2(-dr, dc)))
-
-
-def plan_trip(
-    fmap: FieldMap,
-    start: Cell,
-    subfields: Sequence[str],
-    *,
-    per_subfield: int | Mapping[str, int] = 3,
-    navigable: np.ndarray | None = None,
-    connectivity: int = 8,
-    dock: Cell | None = None,
-) -> Trip:
-    """The stops visiting each subfield's viewpoints, subfields in shortest order, then the dock.
-
-    `navigable` overrides the map's grid (cells found blocked on this trip).
-    `per_subfield` is one count for all, or a count per subfield id. With 1 (quick mode)
-    the trip's planner picks the subfield's nearest viewpoint; otherwise the viewpoints
-    are spread (`choose_viewpoints`) and the entry into the subfield is the one the trip
-    order finds shortest, the rest follow nearest first.
-    """
-    grid = fmap.navigable if navigable is None else navigable
-    dist = planner.distance_field(grid, start, connectivity)
-    reachable = dist >= 0
-    chosen: dict[str, tuple[Cell, ...]] = {}
-    counts: dict[str, int] = {}
-    unreachable: list[str] = []
-    for sid in dict.fromkeys(subfields):
-        sub = fmap.subfield(sid)
-        k = per_subfield if isinstance(per_subfield, int) else per_subfield.get(sid, 3)
-        counts[sid] = k
-        if k <= 1:
-            vps = tuple(v for v in map(_cell, sub.viewpoints) if reachable[v])
-        else:
-            vps = choose_viewpoints(sub, k, allowed=reachable)
-        if vps:
-            chosen[sid] = vps
-        else:
-            unreachable.append(sid)
-    home = _cell(dock if dock is not None else (fmap.dock if fmap.dock is not None else start))
-    if not reachable[home]:
-        raise PlanError(f"the dock {list(home)} cannot be reached from {list(start)}")
-    stops: list[Stop] = []
-    if chosen:
-        order = planner.order_trip(grid, start, chosen, connectivity, return_to=home)
-        for sid, entry in order:
-            sub = fmap.subfield(sid)
-            cells = (
-                [entry] if counts[sid] <= 1 else _tour_from(grid, entry, chosen[sid], connectivity)
-            )
-            stops.extend(Stop(c, sid, face_heading(fmap, sub, c)) for c in cells)
-    stops.append(Stop(home))
-    return Trip(tuple(stops), tuple(unreachable))
-
-
-def _cell(v: Sequence[int]) -> Cell:
-    return (int(v[0]), int(v[1]))
-
-
-def _tour_from(
-    grid: np.ndarray, entry: Cell, cells: Sequence[Cell], connectivity: int = 8
-) -> list[Cell]:
-    """`entry` first, then the others nearest-first by driving distance."""
-    tour = [entry]
-    rest = [c for c in cells if c != entry]
-    while rest:
-        d = planner.distance_field(grid, tour[-1], connectivity)
-        rest.sort(key=lambda c: (int(d[c]) if d[c] >= 0 else 1 << 30, c))
-        tour.append(rest.pop(0))
-    return tour
-
-
-def nearest_navigable(grid: np.ndarray, cell: Cell) -> Cell | None:
-    """The navigable cell nearest (Euclidean) to `cell`; itself when navigable."""
-    r, c = cell
-    if 0 <= r < grid.shape[0] and 0 <= c < grid.shape[1] and grid[r, c]:
-        return cell
-    free = np.argwhere(grid)
-    if free.size == 0:
-        return None
-    d2 = ((free - np.asarray(cell)) ** 2).sum(axis=1)
-    return _cell(free[int(np.argmin(d2))])
-
-
-def plan_leg(
-    fmap: FieldMap,
-    pose: Pose,
-    stop: Stop,
-    *,
-    navigable: np.ndarray | None = None,
-    connectivity: int = 8,
-    max_leg_mm: float | None = None,
-    smooth: bool = True,
-) -> Leg:
-    """Commands taking the robot from `pose` to `stop`'s cell centre, then facing the soil.
-
-    When the pose is off its cell's centre (after a partial move or a re-localisation) the
-    leg first drives straight to the centre of the nearest navigable cell.
-    Raises PlanError when the stop cannot be reached.
-    """
-    grid = fmap.navigable if navigable is None else navigable
-    here = fmap.cell_at_mm(pose.x_mm, pose.y_mm)
-    start = nearest_navigable(grid, here)
-    if start is None:
-        raise PlanError("no navigable cell left on the map")
-    path = planner.shortest_path(grid, start, stop.cell, connectivity, heading_deg=pose.heading_deg)
-    if smooth and len(path) > 2:
-        # Straight legs are checked on the map's fine layer when it has one (closed where
-        # this trip found cells blocked), else on the cells.
-        path = planner.smooth_path(
-            path, grid, fine=fmap.fine_free(grid), fine_per_cell=fmap.fine_per_cell
-        )
-    commands: list[Command] = []
-    heading = pose.heading_deg
-    cx, cy = fmap.cell_center_mm(start)
-    off = math.hypot(cx - pose.x_mm, cy - pose.y_mm)
-    if off > ON_CENTRE_MM:
-        turn, heading = _turn(heading, math.degrees(math.atan2(-(cy - pose.y_mm), cx - pose.x_mm)))
-        commands.extend(turn)
-        commands.append(Forward(off))
-    moves, heading = path_to_commands(path, heading, fmap.cell_mm, max_leg_mm)
-    commands.extend(moves)
-    if stop.face_deg is not None:
-        turn, heading = _turn(heading, stop.face_deg)
-        commands.extend(turn)
-    return Leg(tuple(_cell(c) for c in path), tuple(commands), heading, stop)
-
-
-def _turn(heading: float, target: float) -> tuple[list[Command], float]:
-    """The rotation (if worth one) from `heading` to `target`, and the heading after it."""
-    d = normalize_deg(target - heading)
-    if abs(d) < MIN_TURN_DEG:
-        return [], heading
-    return [Rotate(d)], normalize_deg(heading + d)
-
-
 def partial(command: Command, done: float) -> Command:
     """The part of `command` that was actually executed (`MoveOutcome.done`)."""
     return Rotate(done) if isinstance(command, Rotate) else Forward(done)
-
-
-def cell_ahead(fmap: FieldMap, pose: Pose, path: Sequence[Cell]) -> Cell | None:
-    """The cell the robot was driving into: the next cell of `path` after the one it is in.
-
-    Falls back to the cells ahead along the heading (0.75 to 1.75 cell lengths) when the
-    pose is not on a waypoint of the path (mid-way along a long smoothed leg), or when that
-    next cell is not navigable: a leg checked on the map's fine layer may cut across cells
-    that are not, and marking one of those blocked would change nothing. A navigable cell
-    ahead is preferred; else the first one ahead on the grid.
-    """
-    here = fmap.cell_at_mm(pose.x_mm, pose.y_mm)
-    cells = [_cell(c) for c in path]
-    if here in cells:
-        i = cells.index(here)
-        if i + 1 < len(cells):
-            step = _first_step_towards(here, cells[i + 1])
-            if not fmap.in_bounds(step) or fmap.navigable[step]:
-                return step
-    h = math.radians(pose.heading_deg)
-    ahead_cells: list[Cell] = []
-    for k in (0.75, 1.25, 1.75):
-        ahead = fmap.cell_at_mm(
-            pose.x_mm + k * fmap.cell_mm * math.cos(h), pose.y_mm - k * fmap.cell_mm * math.sin(h)
-        )
-        if ahead != here and fmap.in_bounds(ahead) and ahead not in ahead_cells:
-            ahead_cells.append(ahead)
-    for ahead in ahead_cells:
-        if fmap.navigable[ahead]:
-            return ahead
-    return ahead_cells[0] if ahead_cells else None
-
-
-def _first_step_towards(a: Cell, b: Cell) -> Cell:
-    """The neighbour of `a` on the straight way to `b` (smoothed paths jump several cells)."""
-    dr, dc = b[0] - a[0], b[1] - a[1]
-    n = max(abs(dr), abs(dc))
-    if n <= 1:
-        return b
-    return (a[0] + round(dr / n), a[1] + round(dc / n))
 
 
 def judge(

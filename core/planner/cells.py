@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from core.errors import PlanError
@@ -61,3 +63,8 @@ def check_free(grid: np.ndarray, cell: Cell, what: str) -> Cell:
     if not grid[cell]:
         raise PlanError(f"{what} {fmt_cell(cell)} is not navigable (soil, or too close to it)")
     return cell
+
+
+def as_cell(v: Sequence[int]) -> Cell:
+    """A cell of Python ints from any (row, col) pair (numpy integers, lists)."""
+    return (int(v[0]), int(v[1]))

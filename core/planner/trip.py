@@ -1,16 +1,26 @@
-"""Trip order: which viewpoint of each subfield to visit, and in which order (Held-Karp, 2-opt)."""
+"""Trip planning: a trip's viewpoints, their order (Held-Karp, 2-opt), and its stops."""
 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from core.errors import PlanError
-from core.grid import Cell
-from core.planner.cells import as_grid, check_cell, check_connectivity, check_free, fmt_cell
-from core.planner.search import bfs, pad
+from core.grid import Cell, FieldMap, Subfield
+from core.mission import Stop, Trip
+from core.motion import normalize_deg
+from core.planner.cells import (
+    as_cell,
+    as_grid,
+    check_cell,
+    check_connectivity,
+    check_free,
+    fmt_cell,
+)
+from core.planner.search import bfs, distance_field, pad
 
 
 def order_trip(
@@ -168,3 +178,116 @@ def _two_opt_trip(
                     seq, best_cost, best_pick = trial, cost, pick
                     improved = True
     return best_pick
+
+
+# -- a mission's trip ------------------------------------------------------------------
+
+
+def choose_viewpoints(
+    subfield: Subfield,
+    k: int = 3,
+    *,
+    allowed: np.ndarray | None = None,
+) -> tuple[Cell, ...]:
+    """Up to `k` of the subfield's viewpoints spread along its border.
+
+    Farthest-point sampling: start from the viewpoint farthest from the centroid, then
+    repeatedly take the one farthest from those chosen. `allowed` (bool grid) filters the
+    candidates, e.g. to those reachable now. Deterministic: ties go to the earlier viewpoint.
+    """
+    cands = [tuple(map(int, v)) for v in subfield.viewpoints]
+    if allowed is not None:
+        cands = [v for v in cands if bool(allowed[v])]
+    if k <= 0 or not cands:
+        return ()
+    pts = np.asarray(cands, dtype=float)
+    centre = np.asarray(subfield.centroid, dtype=float)
+    first = int(np.argmax(((pts - centre) ** 2).sum(axis=1)))
+    chosen = [first]
+    nearest = ((pts - pts[first]) ** 2).sum(axis=1)
+    while len(chosen) < min(k, len(cands)):
+        nxt = int(np.argmax(nearest))
+        if nearest[nxt] <= 0:
+            break
+        chosen.append(nxt)
+        nearest = np.minimum(nearest, ((pts - pts[nxt]) ** 2).sum(axis=1))
+    return tuple(cands[i] for i in chosen)
+
+
+def face_heading(fmap: FieldMap, subfield: Subfield, cell: Cell) -> float:
+    """Heading (deg) from a viewpoint's centre to the nearest soil cell of the subfield."""
+    cells = np.asarray(subfield.cells, dtype=float).reshape(-1, 2)
+    if cells.size == 0:
+        target = np.asarray(subfield.centroid, dtype=float)
+    else:
+        d2 = ((cells - np.asarray(cell, dtype=float)) ** 2).sum(axis=1)
+        target = cells[int(np.argmin(d2))]
+    dr = float(target[0]) - cell[0]
+    dc = float(target[1]) - cell[1]
+    # Screen y grows downwards, so a heading h points along (cos h, -sin h) in (col, row).
+    return normalize_deg(math.degrees(math.atan2(-dr, dc)))
+
+
+def plan_trip(
+    fmap: FieldMap,
+    start: Cell,
+    subfields: Sequence[str],
+    *,
+    per_subfield: int | Mapping[str, int] = 3,
+    navigable: np.ndarray | None = None,
+    connectivity: int = 8,
+    dock: Cell | None = None,
+) -> Trip:
+    """The stops visiting each subfield's viewpoints, subfields in shortest order, then the dock.
+
+    `navigable` overrides the map's grid (cells found blocked on this trip).
+    `per_subfield` is one count for all, or a count per subfield id. With 1 (quick mode)
+    the trip's planner picks the subfield's nearest viewpoint; otherwise the viewpoints
+    are spread (`choose_viewpoints`) and the entry into the subfield is the one the trip
+    order finds shortest, the rest follow nearest first.
+    """
+    grid = fmap.navigable if navigable is None else navigable
+    dist = distance_field(grid, start, connectivity)
+    reachable = dist >= 0
+    chosen: dict[str, tuple[Cell, ...]] = {}
+    counts: dict[str, int] = {}
+    unreachable: list[str] = []
+    for sid in dict.fromkeys(subfields):
+        sub = fmap.subfield(sid)
+        k = per_subfield if isinstance(per_subfield, int) else per_subfield.get(sid, 3)
+        counts[sid] = k
+        if k <= 1:
+            vps = tuple(v for v in map(as_cell, sub.viewpoints) if reachable[v])
+        else:
+            vps = choose_viewpoints(sub, k, allowed=reachable)
+        if vps:
+            chosen[sid] = vps
+        else:
+            unreachable.append(sid)
+    home = as_cell(dock if dock is not None else (fmap.dock if fmap.dock is not None else start))
+    if not reachable[home]:
+        raise PlanError(f"the dock {list(home)} cannot be reached from {list(start)}")
+    stops: list[Stop] = []
+    if chosen:
+        order = order_trip(grid, start, chosen, connectivity, return_to=home)
+        for sid, entry in order:
+            sub = fmap.subfield(sid)
+            cells = (
+                [entry] if counts[sid] <= 1 else _tour_from(grid, entry, chosen[sid], connectivity)
+            )
+            stops.extend(Stop(c, sid, face_heading(fmap, sub, c)) for c in cells)
+    stops.append(Stop(home))
+    return Trip(tuple(stops), tuple(unreachable))
+
+
+def _tour_from(
+    grid: np.ndarray, entry: Cell, cells: Sequence[Cell], connectivity: int = 8
+) -> list[Cell]:
+    """`entry` first, then the others nearest-first by driving distance."""
+    tour = [entry]
+    rest = [c for c in cells if c != entry]
+    while rest:
+        d = distance_field(grid, tour[-1], connectivity)
+        rest.sort(key=lambda c: (int(d[c]) if d[c] >= 0 else 1 << 30, c))
+        tour.append(rest.pop(0))
+    return tour

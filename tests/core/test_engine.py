@@ -545,7 +545,7 @@ async def test_async_report_gets_the_verdict_and_its_failure_is_a_fault() -> Non
 
 async def test_a_viewpoint_that_cannot_be_reached_is_replaced_by_another(tmp_path: Path) -> None:
     rig = await make_rig(tmp_path, settings=EngineSettings(alarm=POLICY, auto_dispatch=False))
-    from core.mission import choose_viewpoints
+    from core.planner import choose_viewpoints
 
     sub = rig.fmap.subfield("S3")
     chosen = choose_viewpoints(sub, 3)

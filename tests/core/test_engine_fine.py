@@ -15,8 +15,9 @@ from core.aerial import build_field_map
 from core.clock import ManualClock
 from core.engine import Engine, EngineSettings
 from core.grid import FieldMap, Pose
-from core.mission import Stop, plan_leg
+from core.mission import Stop
 from core.motion import Rotate
+from core.planner import plan_leg
 from core.sensors import AlarmPolicy
 from hardware.sim.aerial_image import AerialTruth, paper_scene, render_aerial
 

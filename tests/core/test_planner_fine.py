@@ -20,8 +20,9 @@ from core import planner
 from core.aerial import AerialParams, build_field_map
 from core.errors import PlanError
 from core.grid import FieldMap, Pose, field_map_from_dict, field_map_to_dict
-from core.mission import Stop, cell_ahead, plan_leg
+from core.mission import Stop
 from core.motion import Forward, Rotate, replay
+from core.planner import cell_ahead, plan_leg
 from hardware.sim.aerial_image import AerialTruth, paper_scene, pose_on_path, render_aerial
 
 SCENES = {
