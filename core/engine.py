@@ -959,7 +959,7 @@ class Engine:
         await self._locate()
         grid = self._fmap.navigable.copy()
         fmap = self._fmap
-        start = missions.nearest_navigable(grid, self._cell())
+        start = planner.nearest_navigable(grid, self._cell())
         full = 1 if self.settings.quick else self.settings.viewpoints
         k = {sid: 1 if sid in m.quick else full for sid in m.subfields}
         try:
@@ -967,7 +967,7 @@ class Engine:
                 raise PlanError("the robot is not on the map")
             trip = await self._compute(
                 functools.partial(
-                    missions.plan_trip,
+                    planner.plan_trip,
                     fmap,
                     start,
                     m.subfields,
@@ -1118,7 +1118,7 @@ class Engine:
         """Other viewpoints of the stop's subfield, reachable now, nearest first (two at most)."""
         if stop.subfield is None:
             return []
-        here = missions.nearest_navigable(grid, self._cell())
+        here = planner.nearest_navigable(grid, self._cell())
         if here is None:
             return []
         sub = self._fmap.subfield(stop.subfield)
@@ -1130,13 +1130,13 @@ class Engine:
             for v in ((int(r), int(c)) for r, c in sub.viewpoints)
             if grid[v] and dist[v] >= 0 and v not in tried
         )
-        return [Stop(v, sub.id, missions.face_heading(self._fmap, sub, v)) for _, v in cands[:2]]
+        return [Stop(v, sub.id, planner.face_heading(self._fmap, sub, v)) for _, v in cands[:2]]
 
     async def _plan(self, fmap: FieldMap, pose: Pose, stop: Stop, grid: np.ndarray) -> Leg:
         """A leg planned on a copy of `grid` (the trip may mark cells blocked meanwhile)."""
         return await self._compute(
             functools.partial(
-                missions.plan_leg,
+                planner.plan_leg,
                 fmap,
                 pose,
                 stop,
@@ -1187,7 +1187,7 @@ class Engine:
                 return True
             self._check_stop()
             if outcome.reason == "stall":
-                ahead = missions.cell_ahead(fmap, self._pose, leg.path)
+                ahead = planner.cell_ahead(fmap, self._pose, leg.path)
                 if ahead is not None and fmap.in_bounds(ahead) and ahead != self._cell():
                     grid[ahead] = False
                     self._fault(

@@ -11,7 +11,7 @@ import pytest
 
 from console.compose import build_from_config, build_simulated
 from console.engine_client import InProcessClient
-from core import mission
+from core import planner
 
 pytestmark = pytest.mark.timeout(90)
 WAIT_S = 30.0
@@ -29,8 +29,8 @@ async def test_trip_and_legs_are_planned_on_the_planning_thread(
 
         return wrapper
 
-    monkeypatch.setattr(mission, "plan_trip", recording("plan_trip", mission.plan_trip))
-    monkeypatch.setattr(mission, "plan_leg", recording("plan_leg", mission.plan_leg))
+    monkeypatch.setattr(planner, "plan_trip", recording("plan_trip", planner.plan_trip))
+    monkeypatch.setattr(planner, "plan_leg", recording("plan_leg", planner.plan_leg))
     system = build_simulated(50.0, tmp_path)
     await system.start()
     try:
