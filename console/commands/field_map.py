@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import sys
 from pathlib import Path
 
@@ -16,22 +15,12 @@ from console.cli import setting
 from console.maprender import render_map
 from console.output import print_json
 from core.aerial import AerialAnalysis, AerialParams, analyse_field
+from core.checks import pair_positive, refusal
 from core.config import load_config
 from core.errors import InputError
 from core.grid import FieldMap, field_map_to_dict
 from core.imageio import read_image
 from core.sensor_map import SensorPlace, match_sensors, sensor_cells
-
-
-def positive_number(text: str) -> float:
-    """An argparse type: a finite number greater than zero."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return value
 
 
 def field_size(text: str) -> tuple[float, float]:
@@ -45,8 +34,9 @@ def field_size(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not WIDTHxHEIGHT in mm, e.g. 2000x1600"
         ) from None
-    if not (w > 0 and h > 0 and math.isfinite(w) and math.isfinite(h)):
-        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be positive")
+    problem = pair_positive((w, h))
+    if problem:
+        raise argparse.ArgumentTypeError(f"{text!r}: {refusal([w, h], problem)}")
     return (w, h)
 
 

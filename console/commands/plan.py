@@ -10,10 +10,12 @@ import sys
 import numpy as np
 from rich.console import Console
 
-from console.commands.field_map import add_aerial_options, params_from_args, positive_number
+from console.cli import checked
+from console.commands.field_map import add_aerial_options, params_from_args
 from console.maprender import render_map
 from console.output import print_json
 from core.aerial import AerialParams, analyse_field
+from core.checks import positive
 from core.errors import PlanError
 from core.grid import Cell, FieldMap
 from core.imageio import read_image
@@ -95,7 +97,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--max-leg-mm",
-        type=positive_number,
+        type=checked(positive),
         default=None,
         metavar="MM",
         help="split straight legs longer than this",

@@ -12,6 +12,7 @@ from typing import Any
 
 from console.cli import setting
 from console.output import print_json
+from core.checks import positive, require
 from core.devices import MoveOutcome
 from core.errors import DeviceError, InputError
 from core.grid import Pose
@@ -80,8 +81,8 @@ def _amount(args: argparse.Namespace) -> float | None:
         raise InputError(f"{args.action}: {args.amount!r} is not a number of {unit}") from None
     if not math.isfinite(value):
         raise InputError(f"{args.action}: {args.amount!r} is not a number of {unit}")
-    if args.action in ("forward", "back") and value <= 0:
-        raise InputError(f"{args.action}: distance must be positive, got {args.amount}")
+    if args.action in ("forward", "back"):
+        require(f"{args.action} distance", value, positive, InputError)
     return value
 
 

@@ -12,7 +12,7 @@ from typing import Any
 
 from console.cli import checked, setting
 from console.output import print_json
-from core.checks import positive
+from core.checks import at_least_one, positive
 from core.clock import iso_utc
 from core.errors import InputError
 from core.sensors import SensorSample, SensorSpec, convert, find_spec
@@ -41,7 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="baud rate (default 9600, or [network] baudrate)",
     )
     p.add_argument("--config", help="fieldwatch TOML config: sensors, ADC and curves")
-    p.add_argument("--count", type=_positive_int, help="stop after N readings")
+    p.add_argument("--count", type=checked(at_least_one, int), help="stop after N readings")
     p.add_argument(
         "--idle-timeout",
         type=checked(positive),
@@ -50,16 +50,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="one JSON object per reading per line")
     p.set_defaults(run=run)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
-    return n
 
 
 def run(args: argparse.Namespace) -> int:

@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 
 from console import lifecycle
+from console.cli import checked
+from core.checks import positive
 from core.config import load_config
 from core.errors import InputError
 
@@ -38,7 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-dir", metavar="D", help="where history is kept (default: XDG data dir)")
     p.add_argument(
         "--speed",
-        type=float,
+        type=checked(positive),
         default=1.0,
         metavar="N",
         help="run simulated devices N times faster than real time (default 1)",
@@ -54,8 +56,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not args.speed > 0:
-        raise InputError(f"--speed {args.speed:g}: expected a positive number")
     logging.basicConfig(
         stream=sys.stderr,
         level=getattr(logging, args.log_level.upper()),

@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from console import lifecycle
+from console.cli import checked
+from core.checks import positive
 from core.config import SIM
 from core.errors import FieldwatchError, InputError
 
@@ -60,7 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--speed",
-        type=float,
+        type=checked(positive),
         default=None,
         metavar="N",
         help=f"simulated field only: run N times faster than real time (default {DEMO_SPEED:g})",
@@ -102,8 +104,6 @@ def check_args(args: argparse.Namespace) -> None:
     """Raise InputError for options that do not go together or make no sense."""
     if args.speed is not None and (args.attach or args.config):
         raise InputError("--speed is for the built-in simulated field (no --config, --attach)")
-    if args.speed is not None and not args.speed > 0:
-        raise InputError(f"--speed must be a positive number, got {args.speed:g}")
     if getattr(args, "in_process", False) and args.attach:
         raise InputError("--in-process runs an engine here; --attach uses a service's")
     if args.config is not None and not Path(args.config).is_file():

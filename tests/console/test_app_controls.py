@@ -397,8 +397,10 @@ def run_cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
 
 
 def test_console_command_line_errors_are_one_line(capsys: pytest.CaptureFixture[str]) -> None:
-    code, err = run_cli(capsys, "console", "--speed", "-2")
-    assert code == 2 and "--speed must be a positive number" in err
+    with pytest.raises(SystemExit) as exc:  # refused by argparse, in the config's words
+        run_cli(capsys, "console", "--speed", "-2")
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--speed: -2 is not valid, expected a number greater" in err
     assert len(err.strip().splitlines()) == 1
     code, err = run_cli(capsys, "console", "--attach", "/tmp/x.sock", "--speed", "3")
     assert code == 2 and "--speed is for the built-in simulated field" in err

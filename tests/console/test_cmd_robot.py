@@ -158,7 +158,7 @@ def test_permission_denied_is_exit_2_with_the_dialout_hint(tmp_path):
     [
         (["forward"], "needs an amount"),
         (["forward", "abc"], "not a number"),
-        (["back", "-5"], "must be positive"),
+        (["back", "-5"], "back distance: -5.0 is not valid, expected a number greater than 0"),
         (["ping", "12"], "takes no amount"),
         (["turn", "nan"], "not a number"),
     ],

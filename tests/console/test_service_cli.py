@@ -20,8 +20,10 @@ def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
 
 
 def test_bad_speed(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["serve", "--speed", "0"]) == 2
-    assert "--speed" in _one_line_error(capsys)
+    with pytest.raises(SystemExit) as exc:  # refused by argparse, in the config's words
+        main(["serve", "--speed", "0"])
+    assert exc.value.code == 2
+    assert "--speed: 0 is not valid, expected a number greater than 0" in _one_line_error(capsys)
 
 
 def test_missing_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
