@@ -187,9 +187,30 @@ class FirebirdDriver:
                 item = self._rx.get_nowait()
             except queue.Empty:
                 return
-            report = parse_done(item.value) if item.kind == "line" else None
-            if report is not None:
-                self._account(report.command())
+            self._account_done(item)
+
+    def _await(
+        self, wanted: Callable[[_Item], bool], until: float, halts: int | None = None
+    ) -> _Item | None:
+        """The first item `wanted`, or None at `until` (or once halted, given `halts`).
+
+        Every reply is waited for here. DONE lines passed over still count in the pose,
+        and the link going down ends the wait with `LinkFault`.
+        """
+        while halts is None or self._halted(halts) is None:
+            item = self._next(until)
+            if item is None:
+                return None
+            if wanted(item):
+                return item
+            self._account_done(item)
+        return None
+
+    def _account_done(self, item: _Item) -> None:
+        """A DONE line, wherever it turns up, adds what the robot executed to the pose."""
+        report = parse_done(item.value) if item.kind == "line" else None
+        if report is not None:
+            self._account(report.command())
 
     # -- reader ------------------------------------------------------------------------
     def _read_loop(self) -> None:
@@ -363,13 +384,8 @@ class FirebirdDriver:
 
     def _await_echo(self, want: str, until: float, halts: int | None = None) -> float | None:
         """The arrival time of the echo of `want`; None at `until` (or once halted)."""
-        while halts is None or self._halted(halts) is None:
-            item = self._next(until)
-            if item is None:
-                return None
-            if item.kind == "byte" and item.value == want:
-                return item.at
-        return None
+        item = self._await(lambda i: i.kind == "byte" and i.value == want, until, halts)
+        return None if item is None else item.at
 
     def _move_keypad(self, cmd: Command, amount: float, halts: int) -> MoveOutcome:
         key = key_for(cmd)
@@ -409,25 +425,20 @@ class FirebirdDriver:
 
     def _drive_keypad(self, end: float, halts: int) -> str | None:
         """Wait out the timed run; the reason it ended early, or None."""
-        while (reason := self._halted(halts)) is None:
-            item = self._next(end)
-            if item is None:
-                return None
-            if item.kind == "byte" and item.value == _STOP_KEY:
-                # Somebody else stopped it (another program on the port, a human).
-                self.stopper.acknowledged(item.at)
-                return "abort"
-        return reason
+        item = self._await(_is_stop_echo, end, halts)
+        if item is not None:
+            # Somebody else stopped it (another program on the port, a human).
+            self.stopper.acknowledged(item.at)
+            return "abort"
+        return self._halted(halts)
 
     def _started_before_stop(self) -> float | None:
         """After an early halt: the key's echo time if it arrives before the stop's echo."""
-        until = self._clock() + self.spec.ack_timeout_s
-        while True:
-            item = self._next(until)
-            if item is None or (item.kind == "byte" and item.value == _STOP_KEY):
-                return None
-            if item.kind == "byte" and item.value in MOVE_KEYS:
-                return item.at
+        item = self._await(
+            lambda i: i.kind == "byte" and (i.value == _STOP_KEY or i.value in MOVE_KEYS),
+            self._clock() + self.spec.ack_timeout_s,
+        )
+        return None if item is None or item.value == _STOP_KEY else item.at
 
     def _keypad_outcome(
         self,
@@ -450,36 +461,20 @@ class FirebirdDriver:
     def _await_line(
         self, accept: Callable[[str], bool], until: float, halts: int | None = None
     ) -> str | None:
-        """The first line `accept`s, or None at `until` (or once halted, given `halts`).
-
-        DONE lines seen while waiting for something else are still accounted in the pose.
-        """
-        while halts is None or self._halted(halts) is None:
-            item = self._next(until)
-            if item is None:
-                return None
-            if item.kind != "line":
-                continue
-            if accept(item.value):
-                return item.value
-            report = parse_done(item.value)
-            if report is not None:
-                self._account(report.command())
-        return None
+        """The first line `accept`s, or None at `until` (or once halted, given `halts`)."""
+        item = self._await(lambda i: i.kind == "line" and accept(i.value), until, halts)
+        return None if item is None else item.value
 
     def _await_done(self, op: str, until: float) -> DoneReport | None:
         """The DONE of `op` (accounted in the pose), or None at `until`."""
-        while True:
-            line = self._await_line(lambda s: s.startswith("DONE"), until)
-            if line is None:
-                return None
-            report = parse_done(line)
-            if report is None:
-                continue
-            self._account(report.command())
-            if report.op == op:
-                return report
-            raise DeviceError(f"robot reported DONE {report.op} during a move {op}")
+        line = self._await_line(lambda s: parse_done(s) is not None, until)
+        report = None if line is None else parse_done(line)
+        if report is None:
+            return None
+        self._account(report.command())
+        if report.op == op:
+            return report
+        raise DeviceError(f"robot reported DONE {report.op} during a move {op}")
 
     def _send_line(self, text: str, halts: int) -> bool:
         self._awaiting_ok = True
@@ -729,6 +724,10 @@ class AsyncFirebird:
     async def close(self) -> None:
         await asyncio.to_thread(self.driver.close)
         self._mover.shutdown(wait=False, cancel_futures=True)
+
+
+def _is_stop_echo(item: _Item) -> bool:
+    return item.kind == "byte" and item.value == _STOP_KEY
 
 
 def _done_of(line: str, op: str) -> bool:
