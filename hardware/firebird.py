@@ -3,8 +3,9 @@
 Wire formats are specified in docs/robot.md (hardware/firebird_wire.py builds them).
 `FirebirdDriver` is synchronous and thread-safe: one move at a time, while `stop`/`estop`
 go to the wire at once from any thread, on the stop's own path (hardware/firebird_stop.py),
-repeated until the robot acknowledges them. `AsyncFirebird` wraps it as a
-`core.devices.RobotLink`. docs/safety.md lists the invariants and the tests that hold them.
+repeated until the robot acknowledges them; hardware/firebird_replies.py reads its answers.
+`AsyncFirebird` wraps it as a `core.devices.RobotLink`. docs/safety.md lists the invariants
+and the tests that hold them.
 """
 
 from __future__ import annotations
@@ -12,18 +13,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import queue
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 
 from core.devices import MoveOutcome
 from core.errors import DeviceError, InputError
 from core.grid import Pose
 from core.motion import Command, Forward, Rotate, apply
 from core.robot import RobotSpec
+from hardware.firebird_replies import STOP_KEY, Reply, ReplyReader
 from hardware.firebird_stop import StopSender
 from hardware.firebird_wire import (
     KEY_BUZZ_OFF,
@@ -38,9 +38,8 @@ from hardware.firebird_wire import (
 )
 from hardware.serialport import LinkDown, SerialLink, WriteRefused
 
-__all__ = ["AsyncFirebird", "DoneReport", "FirebirdDriver", "LinkFault", "parse_done"]
+__all__ = ["AsyncFirebird", "FirebirdDriver", "LinkFault"]
 
-_STOP_KEY = KEY_STOP.decode()
 STOP_REPEATS = 4
 """Unanswered repeats of a stop (one `ack_timeout_s` apart) before the link is declared down."""
 
@@ -50,15 +49,6 @@ class LinkFault(DeviceError):
 
     A stop was sent, and is repeated until the robot acknowledges it.
     """
-
-
-@dataclass(frozen=True)
-class _Item:
-    """Something from the reader thread, or a wake-up from stop()/estop()."""
-
-    kind: str  # "byte", "line", "halt", "down"
-    value: str
-    at: float  # driver clock time of arrival
 
 
 class FirebirdDriver:
@@ -98,31 +88,31 @@ class FirebirdDriver:
         self._keypad = spec.protocol == "keypad"
         self._clock = clock
         self._scale = float(time_scale)
-        self._on_link = on_link
         self._pose = start_pose
         self._pose_lock = threading.Lock()
         self._move_lock = threading.Lock()
-        self._rx: queue.Queue[_Item] = queue.Queue()
         self._estopped = False
         self._halts = 0  # stop()/estop() calls: a move started under another count is cut short
-        self._awaiting_ok = False  # position: a move line's OK has not come yet
         self._pose_uncertain = False
         self._moving = False
-        self._responsive = True
-        self._down_seen = False
-        self._last_rx = clock()
         self._closed = threading.Event()
-        self._linebuf = bytearray()
         self.stopper = StopSender(
             link,
             stop_frame(spec.protocol),
             period_s=spec.ack_timeout_s / self._scale,
             down_after=STOP_REPEATS,
-            on_down=lambda: self._set_responsive(False),
+            on_down=lambda: self._replies.set_responsive(False),
         )
         """The stop's own path; `stopper.writes` counts the stop frames written."""
-        self._reader = threading.Thread(target=self._read_loop, name="firebird-rx", daemon=True)
-        self._reader.start()
+        self._replies = ReplyReader(
+            link,
+            keypad=self._keypad,
+            stopper=self.stopper,
+            clock=clock,
+            time_scale=self._scale,
+            closed=self._closed,
+            on_link=on_link,
+        )
         self._heart: threading.Thread | None = None
 
     # -- public state ------------------------------------------------------------------
@@ -157,41 +147,27 @@ class FirebirdDriver:
     @property
     def link_state(self) -> str:
         """'up' when the port is open and the robot answers, else 'down'."""
-        return "up" if self.link.is_up and self._responsive else "down"
+        return "up" if self.link.is_up and self._replies.responsive else "down"
 
     # -- time --------------------------------------------------------------------------
     def _real(self, seconds: float) -> float:
         return seconds / self._scale
 
-    def _get(self, until: float) -> _Item | None:
-        """The next item, or None once the clock passes `until`."""
-        left = until - self._clock()
-        try:
-            if left <= 0:
-                return self._rx.get_nowait()
-            return self._rx.get(timeout=self._real(left))
-        except queue.Empty:
-            return None
-
-    def _next(self, until: float) -> _Item | None:
-        """`_get`, but the link going down ends the wait with `LinkFault` (after a stop)."""
-        item = self._get(until)
+    def _next(self, until: float) -> Reply | None:
+        """The next reply by `until`; the link going down ends the wait with `LinkFault`."""
+        item = self._replies.get(until)
         if item is not None and item.kind == "down":
             raise LinkFault("robot link down; stop sent (repeated until the robot answers)")
         return item
 
     def _drain(self) -> None:
         """Drop stale input before a new exchange; a late DONE still counts in the pose."""
-        while True:
-            try:
-                item = self._rx.get_nowait()
-            except queue.Empty:
-                return
+        while (item := self._replies.next_waiting()) is not None:
             self._account_done(item)
 
     def _await(
-        self, wanted: Callable[[_Item], bool], until: float, halts: int | None = None
-    ) -> _Item | None:
+        self, wanted: Callable[[Reply], bool], until: float, halts: int | None = None
+    ) -> Reply | None:
         """The first item `wanted`, or None at `until` (or once halted, given `halts`).
 
         Every reply is waited for here. DONE lines passed over still count in the pose,
@@ -206,68 +182,11 @@ class FirebirdDriver:
             self._account_done(item)
         return None
 
-    def _account_done(self, item: _Item) -> None:
+    def _account_done(self, item: Reply) -> None:
         """A DONE line, wherever it turns up, adds what the robot executed to the pose."""
         report = parse_done(item.value) if item.kind == "line" else None
         if report is not None:
             self._account(report.command())
-
-    # -- reader ------------------------------------------------------------------------
-    def _read_loop(self) -> None:
-        while not self._closed.is_set():
-            try:
-                data = self.link.read_available()
-            except LinkDown:
-                return
-            if not data:
-                self._check_down()
-                continue
-            at = self._clock()
-            self._last_rx = at
-            self._down_seen = False
-            self._set_responsive(True)
-            if self._keypad:
-                for b in data:
-                    self._on_byte(chr(b), at)
-                continue
-            self._linebuf.extend(data)
-            while b"\n" in self._linebuf:
-                raw, _, rest = self._linebuf.partition(b"\n")
-                self._linebuf = bytearray(rest)
-                text = raw.decode("ascii", errors="replace").strip()
-                if text and not text.startswith("#"):
-                    self._on_line(text, at)
-            if len(self._linebuf) > 256:
-                self._linebuf.clear()  # noise without newlines: never grow unbounded
-
-    def _check_down(self) -> None:
-        if not self.link.is_up and not self._down_seen and not self._closed.is_set():
-            self._down_seen = True
-            self._rx.put(_Item("down", "down", self._clock()))
-
-    def _on_byte(self, key: str, at: float) -> None:
-        if key == _STOP_KEY and self.stopper.pending:
-            self.stopper.acknowledged(at)
-        self._rx.put(_Item("byte", key, at))
-
-    def _on_line(self, text: str, at: float) -> None:
-        if text == "OK" or text.startswith("ERR"):
-            if self._awaiting_ok:
-                # In order: the first answer after a move line is the move's, not the stop's.
-                self._awaiting_ok = False
-            elif text == "OK" and self.stopper.pending:
-                self.stopper.acknowledged(at)
-        elif self.stopper.pending and text.startswith("DONE") and text.endswith("STOPPED"):
-            self.stopper.acknowledged(at)
-        self._rx.put(_Item("line", text, at))
-
-    def _set_responsive(self, value: bool) -> None:
-        if value == self._responsive:
-            return
-        self._responsive = value
-        if self._on_link is not None:
-            with contextlib.suppress(Exception):
-                self._on_link("up" if value else "down")
 
     # -- wire --------------------------------------------------------------------------
     def _write(self, data: bytes) -> None:
@@ -308,7 +227,7 @@ class FirebirdDriver:
         Raises `DeviceError` when the first write failed; the stop is repeated anyway.
         """
         self._halts += 1
-        self._rx.put(_Item("halt", "abort", self._clock()))
+        self._replies.halt("abort")
         if not self.stopper.send():
             raise DeviceError(f"stop not written: {self.stopper.last_error}; repeating")
 
@@ -320,7 +239,7 @@ class FirebirdDriver:
         """
         self._estopped = True
         self._halts += 1
-        self._rx.put(_Item("halt", "estop", self._clock()))
+        self._replies.halt("estop")
         if not self.stopper.send():
             raise DeviceError(f"e-stop not written: {self.stopper.last_error}; repeating")
 
@@ -366,7 +285,7 @@ class FirebirdDriver:
                 raise
             finally:
                 self._moving = False
-                self._awaiting_ok = False
+                self._replies.awaiting_ok = False
 
     def _unanswered_stop(self) -> None:
         """A stop still unanswered from before: no new move until the robot answers it."""
@@ -435,10 +354,10 @@ class FirebirdDriver:
     def _started_before_stop(self) -> float | None:
         """After an early halt: the key's echo time if it arrives before the stop's echo."""
         item = self._await(
-            lambda i: i.kind == "byte" and (i.value == _STOP_KEY or i.value in MOVE_KEYS),
+            lambda i: i.kind == "byte" and (i.value == STOP_KEY or i.value in MOVE_KEYS),
             self._clock() + self.spec.ack_timeout_s,
         )
-        return None if item is None or item.value == _STOP_KEY else item.at
+        return None if item is None or item.value == STOP_KEY else item.at
 
     def _keypad_outcome(
         self,
@@ -477,10 +396,10 @@ class FirebirdDriver:
         raise DeviceError(f"robot reported DONE {report.op} during a move {op}")
 
     def _send_line(self, text: str, halts: int) -> bool:
-        self._awaiting_ok = True
+        self._replies.awaiting_ok = True
         if self._write_move(text.encode("ascii") + b"\n", halts):
             return True
-        self._awaiting_ok = False
+        self._replies.awaiting_ok = False
         return False
 
     def _move_position(self, cmd: Command, halts: int) -> MoveOutcome:
@@ -563,9 +482,7 @@ class FirebirdDriver:
             if self._keypad:
                 # Stop is the one byte that is harmless in every keypad firmware variant.
                 self._write(KEY_STOP)
-                ok = (
-                    self._await_echo(_STOP_KEY, self._clock() + self.spec.ack_timeout_s) is not None
-                )
+                ok = self._await_echo(STOP_KEY, self._clock() + self.spec.ack_timeout_s) is not None
             else:
                 self._write(b"PING\n")
                 line = self._await_line(
@@ -574,7 +491,7 @@ class FirebirdDriver:
                 ok = line is not None
         except LinkFault:
             ok = False
-        self._set_responsive(ok)
+        self._replies.set_responsive(ok)
         return ok
 
     def battery_v(self) -> float | None:
@@ -609,14 +526,14 @@ class FirebirdDriver:
                 self._write(KEY_BUZZ_OFF)
                 off = self._await_echo(KEY_BUZZ_OFF.decode(), self._clock() + ack)
                 return on is not None and off is not None
-            self._awaiting_ok = True
+            self._replies.awaiting_ok = True
             try:
                 self._write(f"BUZZ {round(seconds * 1000)}\n".encode("ascii"))
                 line = self._await_line(
                     lambda s: s == "OK" or s.startswith("ERR"), self._clock() + ack
                 )
             finally:
-                self._awaiting_ok = False
+                self._replies.awaiting_ok = False
             return line == "OK"
 
     def heartbeat(self) -> bool:
@@ -627,11 +544,11 @@ class FirebirdDriver:
         """
         if not self.link.is_up and not self._move_lock.locked():
             # Let the link try to reconnect; reads happen in the reader thread.
-            self._set_responsive(False)
-        if self._clock() - self._last_rx < self.spec.heartbeat_s:
-            return self._responsive
+            self._replies.set_responsive(False)
+        if self._clock() - self._replies.last_rx < self.spec.heartbeat_s:
+            return self._replies.responsive
         if not self._move_lock.acquire(blocking=False):
-            return self._responsive
+            return self._replies.responsive
         try:
             return self._ping_locked()
         finally:
@@ -656,7 +573,7 @@ class FirebirdDriver:
         self._closed.set()
         self.stopper.close()
         self.link.close()
-        self._reader.join(timeout=2.0)
+        self._replies.join(timeout_s=2.0)
         if self._heart is not None:
             self._heart.join(timeout=2.0)
 
@@ -726,8 +643,8 @@ class AsyncFirebird:
         self._mover.shutdown(wait=False, cancel_futures=True)
 
 
-def _is_stop_echo(item: _Item) -> bool:
-    return item.kind == "byte" and item.value == _STOP_KEY
+def _is_stop_echo(item: Reply) -> bool:
+    return item.kind == "byte" and item.value == STOP_KEY
 
 
 def _done_of(line: str, op: str) -> bool:
