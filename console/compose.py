@@ -44,7 +44,8 @@ from core.moisture import estimate
 from core.paths import data_dir as resolve_data_dir
 from core.store import Store
 from hardware.camera import AsyncCamera, FrameSource, open_camera
-from hardware.firebird import AsyncFirebird, FirebirdDriver
+from hardware.firebird import FirebirdDriver
+from hardware.firebird_async import AsyncFirebird
 from hardware.sensor_feed import XBeeSensorFeed
 from hardware.serialport import SerialLink
 from hardware.sim.world import SimWorld

@@ -4,19 +4,17 @@ Wire formats are specified in docs/robot.md (hardware/firebird_wire.py builds th
 `FirebirdDriver` is synchronous and thread-safe: one move at a time, while `stop`/`estop`
 go to the wire at once from any thread, on the stop's own path (hardware/firebird_stop.py),
 repeated until the robot acknowledges them; hardware/firebird_replies.py reads its answers.
-`AsyncFirebird` wraps it as a `core.devices.RobotLink`. docs/safety.md lists the invariants
-and the tests that hold them.
+`hardware.firebird_async.AsyncFirebird` wraps it as a `core.devices.RobotLink`.
+docs/safety.md lists the invariants and the tests that hold them.
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import math
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 
 from core.devices import MoveOutcome
 from core.errors import DeviceError, InputError
@@ -38,7 +36,7 @@ from hardware.firebird_wire import (
 )
 from hardware.serialport import LinkDown, SerialLink, WriteRefused
 
-__all__ = ["AsyncFirebird", "FirebirdDriver", "LinkFault"]
+__all__ = ["FirebirdDriver", "LinkFault"]
 
 STOP_REPEATS = 4
 """Unanswered repeats of a stop (one `ack_timeout_s` apart) before the link is declared down."""
@@ -582,65 +580,6 @@ class FirebirdDriver:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
-
-
-class AsyncFirebird:
-    """`core.devices.RobotLink` over a `FirebirdDriver`.
-
-    Moves run one at a time in a dedicated worker thread; stop and e-stop are written on
-    the caller's thread at once (they never block) and never wait for the running move.
-    """
-
-    def __init__(self, driver: FirebirdDriver) -> None:
-        self.driver = driver
-        self._mover = ThreadPoolExecutor(max_workers=1, thread_name_prefix="firebird-move")
-
-    async def move(self, command: Command) -> MoveOutcome:
-        """Execute one command in the mover thread.
-
-        Cancelling the awaiting task stops the robot (the thread's move then ends with
-        reason `abort`); it never leaves the robot driving unattended.
-        """
-        loop = asyncio.get_running_loop()
-        future = loop.run_in_executor(self._mover, self.driver.move, command)
-        try:
-            return await asyncio.shield(future)
-        except asyncio.CancelledError:
-            with contextlib.suppress(DeviceError):
-                self.driver.stop()
-            raise
-
-    async def stop(self) -> None:
-        # Called on the loop itself: the stop's write never blocks, and a thread pool busy
-        # with other work (map rebuilds, the store) must not hold it up.
-        self.driver.stop()
-
-    async def estop(self) -> None:
-        self.driver.estop()
-
-    async def reset(self) -> None:
-        self.driver.reset()
-
-    async def ping(self) -> bool:
-        return await asyncio.to_thread(self.driver.ping)
-
-    async def battery_v(self) -> float | None:
-        return await asyncio.to_thread(self.driver.battery_v)
-
-    async def heartbeat(self) -> bool:
-        return await asyncio.to_thread(self.driver.heartbeat)
-
-    @property
-    def pose(self) -> Pose:
-        return self.driver.pose
-
-    @property
-    def estopped(self) -> bool:
-        return self.driver.estopped
-
-    async def close(self) -> None:
-        await asyncio.to_thread(self.driver.close)
-        self._mover.shutdown(wait=False, cancel_futures=True)
 
 
 def _is_stop_echo(item: Reply) -> bool:

@@ -30,7 +30,8 @@ from core.errors import DeviceError
 from core.grid import Pose
 from core.robot import RobotSpec
 from hardware import serialport
-from hardware.firebird import AsyncFirebird, FirebirdDriver
+from hardware.firebird import FirebirdDriver
+from hardware.firebird_async import AsyncFirebird
 from hardware.firebird_wire import stop_frame
 from hardware.serialport import SerialLink
 from hardware.sim.firebird_twin import FirebirdTwin

@@ -19,7 +19,8 @@ from core.errors import DeviceError, InputError
 from core.grid import Pose
 from core.motion import Forward, Rotate, apply, normalize_deg
 from core.robot import RobotSpec
-from hardware.firebird import AsyncFirebird, FirebirdDriver, LinkFault
+from hardware.firebird import FirebirdDriver, LinkFault
+from hardware.firebird_async import AsyncFirebird
 from hardware.firebird_wire import parse_done
 from hardware.serialport import SerialLink
 from hardware.sim.firebird_twin import FirebirdTwin

@@ -181,7 +181,7 @@ def test_a_lost_ok_and_done_leave_the_pose_uncertain_not_zero():
 @pytest.mark.parametrize("protocol", ["keypad", "position"])
 async def test_an_estop_does_not_wait_for_a_thread_pool_full_of_map_rebuilds(protocol):
     from core.engine import Engine
-    from hardware.firebird import AsyncFirebird
+    from hardware.firebird_async import AsyncFirebird
     from hardware.sim.world import SimWorld
 
     fmap = SimWorld().field_map
