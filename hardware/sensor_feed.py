@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from core.errors import DeviceError, InputError
 from core.sensors import Adc, SensorSample, SensorSpec, adc_full_scale, counts_to_volts, spec_for
 from hardware.serialport import LinkDown, SerialLink
-from hardware.xbee import (
+from hardware.xbee import FrameDecoder, encode_frame, parse_text_line
+from hardware.xbee_frames import (
     ATCommand,
     ATResponse,
-    FrameDecoder,
     FrameError,
     IOSampleFrame,
     ReceivePacket,
@@ -25,11 +25,9 @@ from hardware.xbee import (
     RemoteATResponse,
     TransmitRequest,
     TransmitStatus,
-    encode_frame,
     format_addr64,
     parse_addr64,
     parse_frame,
-    parse_text_line,
 )
 
 MODES = ("api1", "api2", "text")

@@ -13,13 +13,13 @@ import tty
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from hardware.xbee import (
+from hardware.xbee import FrameDecoder, checksum, encode_frame, escape
+from hardware.xbee_frames import (
     ADDR64_BROADCAST,
     ANALOG_CHANNELS,
     SUPPLY_BIT,
     ATCommand,
     ATResponse,
-    FrameDecoder,
     FrameError,
     IOSampleFrame,
     ModemStatus,
@@ -27,9 +27,7 @@ from hardware.xbee import (
     RemoteATResponse,
     TransmitRequest,
     TransmitStatus,
-    checksum,
-    encode_frame,
-    escape,
+    format_addr64,
     parse_addr64,
     parse_frame,
 )
@@ -456,7 +454,7 @@ class XBeeCoordinatorTwin:
         self._queued.clear()
 
     def _handle_remote_at(self, cmd: RemoteATCommand) -> None:
-        target = f"{cmd.addr64:016X}"
+        target = format_addr64(cmd.addr64)
         self.remote_log.append((target, cmd.command.upper()))
         router = next((r for r in self.routers if r.addr64.upper() == target), None)
         if router is None:
@@ -473,7 +471,7 @@ class XBeeCoordinatorTwin:
             self.send_frame(reply.build())
 
     def _handle_transmit(self, req: TransmitRequest) -> None:
-        target = f"{req.addr64:016X}"
+        target = format_addr64(req.addr64)
         self.transmissions.append((target, req.data))
         known = req.addr64 == ADDR64_BROADCAST or any(
             r.addr64.upper() == target for r in self.routers

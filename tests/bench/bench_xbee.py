@@ -12,14 +12,8 @@ from digi.xbee.models.mode import OperatingMode
 from digi.xbee.packets import factory
 from digi.xbee.packets.base import XBeeAPIPacket
 
-from hardware.xbee import (
-    ATResponse,
-    FrameDecoder,
-    IOSampleFrame,
-    ReceivePacket,
-    encode_frame,
-    parse_frame,
-)
+from hardware.xbee import FrameDecoder, encode_frame
+from hardware.xbee_frames import ATResponse, IOSampleFrame, ReceivePacket, parse_frame
 
 N_FRAMES = 20_000
 REPEATS = 5

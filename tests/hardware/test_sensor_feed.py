@@ -13,7 +13,8 @@ from core.sensors import SensorSample, SensorSpec, convert, find_spec
 from hardware.sensor_feed import XBeeSensorFeed
 from hardware.serialport import PortError
 from hardware.sim.xbee_twin import SimRouter, XBeeCoordinatorTwin
-from hardware.xbee import ReceivePacket, encode_frame
+from hardware.xbee import encode_frame
+from hardware.xbee_frames import ReceivePacket
 
 ROUTERS = (
     SimRouter("0013A20040522BAA", 0x7D84, "S1", ("AD1",)),

@@ -12,26 +12,22 @@ from digi.xbee.packets import common as dp
 from digi.xbee.packets import factory
 from digi.xbee.packets.base import XBeeAPIPacket
 
-from hardware.xbee import (
+from hardware.xbee import FrameDecoder, TextReading, checksum, encode_frame, parse_text_line
+from hardware.xbee_frames import (
     ATCommand,
     ATResponse,
-    FrameDecoder,
     FrameError,
     IOSampleFrame,
     ModemStatus,
     ReceivePacket,
     RemoteATCommand,
     RemoteATResponse,
-    TextReading,
     TransmitRequest,
     TransmitStatus,
     UnknownFrame,
-    checksum,
-    encode_frame,
     format_addr64,
     parse_addr64,
     parse_frame,
-    parse_text_line,
 )
 
 # Published examples from Digi's user guides, byte for byte.

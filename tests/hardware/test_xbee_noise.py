@@ -22,15 +22,8 @@ from digi.xbee.packets import common as dp
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from hardware.xbee import (
-    MAX_FRAME_DATA,
-    FrameDecoder,
-    IOSampleFrame,
-    ModemStatus,
-    ReceivePacket,
-    encode_frame,
-    parse_frame,
-)
+from hardware.xbee import MAX_FRAME_DATA, FrameDecoder, encode_frame
+from hardware.xbee_frames import IOSampleFrame, ModemStatus, ReceivePacket, parse_frame
 
 LARGEST_DIGI_FRAME = 20 + 256
 """Frame data bytes of the largest frame a radio sends (see the module docstring)."""

@@ -17,14 +17,8 @@ from digi.xbee.models.protocol import Role, XBeeProtocol
 
 from hardware.serialport import open_serial
 from hardware.sim.xbee_twin import SimRouter, XBeeCoordinatorTwin
-from hardware.xbee import (
-    ATCommand,
-    ATResponse,
-    FrameDecoder,
-    IOSampleFrame,
-    encode_frame,
-    parse_frame,
-)
+from hardware.xbee import FrameDecoder, encode_frame
+from hardware.xbee_frames import ATCommand, ATResponse, IOSampleFrame, parse_frame
 
 ROUTERS = (
     SimRouter("0013A20040522BAA", 0x7D84, "S1", ("AD1",)),
