@@ -13,20 +13,18 @@ import contextlib
 import math
 import os
 import select
-import tempfile
 import threading
 import time
-import tty
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from core.grid import Pose
 from core.motion import normalize_deg
 from core.robot import Protocol, RobotSpec
+from hardware.sim.pty_device import PtyDevice
 
 # Wheel travel per degree of spin, from the firmware's encoder resolutions
 # (5.338 mm and 4.09 deg per pulse): the battery drains with wheel travel.
@@ -124,17 +122,13 @@ class FirebirdTwin:
         self._rxbuf = bytearray()
         self._sim = 0.0
         self._last_wall = time.monotonic()
-        self._master: int | None = None
-        self._slave: int | None = None
-        self._dir = Path(tempfile.mkdtemp(prefix="fieldwatch-firebird-"))
-        self.port = str(self._dir / "firebird")
+        self._pty = PtyDevice("firebird", prefix="fieldwatch-firebird-")
+        self.port = self._pty.port
         """Path a driver opens; survives unplug/replug like a udev /dev/serial/by-id link."""
-        self.device: str | None = None
-        """The pty slave behind `port` while plugged in."""
         self._thread: threading.Thread | None = None
         self._running = False
         self._wake_r, self._wake_w = os.pipe()
-        self._plug()
+        self._pty.plug()
 
     # -- lifecycle ---------------------------------------------------------------------
     def start(self) -> FirebirdTwin:
@@ -152,14 +146,11 @@ class FirebirdTwin:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
-        self._unplug_fds()
+        with self._lock:
+            self._pty.close()
         for fd in (self._wake_r, self._wake_w):
             with contextlib.suppress(OSError):
                 os.close(fd)
-        with contextlib.suppress(OSError):
-            os.unlink(self.port)
-        with contextlib.suppress(OSError):
-            self._dir.rmdir()
 
     def __enter__(self) -> FirebirdTwin:
         return self.start()
@@ -167,36 +158,11 @@ class FirebirdTwin:
     def __exit__(self, *exc_info: object) -> None:
         self.stop()
 
-    def _plug(self) -> None:
-        master, slave = os.openpty()
-        # Raw both ends: a cooked pty would echo bytes itself and fake the robot's echo.
-        tty.setraw(slave)
-        tty.setraw(master)
-        os.set_blocking(master, False)
-        self._master, self._slave = master, slave
-        self.device = os.ttyname(slave)
-        tmp = self._dir / "firebird.new"
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        tmp.symlink_to(self.device)
-        os.replace(tmp, self.port)
-
-    def _unplug_fds(self) -> None:
-        with self._lock:
-            for fd in (self._master, self._slave):
-                if fd is not None:
-                    with contextlib.suppress(OSError):
-                        os.close(fd)
-            self._master = self._slave = None
-            self.device = None
-
     def unplug(self) -> None:
         """Pull the cable: the pty goes away and the driver's port reports an error."""
         with self._lock:
             self._log("unplug")
-            self._unplug_fds()
-            with contextlib.suppress(OSError):
-                os.unlink(self.port)
+            self._pty.unplug()
             self._rxbuf.clear()
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"x")
@@ -204,8 +170,8 @@ class FirebirdTwin:
     def replug(self) -> None:
         """Plug it back in: a new pty appears behind the same `port` path."""
         with self._lock:
-            if self._master is None:
-                self._plug()
+            if not self._pty.plugged:
+                self._pty.plug()
                 self._log("replug")
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"x")
@@ -226,7 +192,12 @@ class FirebirdTwin:
 
     @property
     def plugged(self) -> bool:
-        return self._master is not None
+        return self._pty.plugged
+
+    @property
+    def device(self) -> str | None:
+        """The pty slave behind `port` while plugged in."""
+        return self._pty.device
 
     # -- ground truth ------------------------------------------------------------------
     @property
@@ -355,7 +326,8 @@ class FirebirdTwin:
 
     # -- wire --------------------------------------------------------------------------
     def _send(self, text: str | bytes) -> None:
-        if self.faults.no_echo or self.faults.dead or self._master is None:
+        master = self._pty.master
+        if self.faults.no_echo or self.faults.dead or master is None:
             return
         if self.faults.lose_replies > 0 or self._sim < self.faults.mute_until_s:
             self.faults.lose_replies = max(0, self.faults.lose_replies - 1)
@@ -363,12 +335,12 @@ class FirebirdTwin:
             return
         data = text if isinstance(text, bytes) else (text + "\n").encode("ascii")
         with contextlib.suppress(OSError):
-            os.write(self._master, data)
+            os.write(master, data)
 
     def _run(self) -> None:
         while self._running:
             with self._lock:
-                master = self._master
+                master = self._pty.master
                 self._advance()
                 timeout = self._next_event_s()
             fds = [self._wake_r] + ([master] if master is not None else [])

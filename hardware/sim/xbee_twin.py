@@ -6,13 +6,12 @@ import contextlib
 import errno
 import os
 import select
-import tempfile
 import threading
 import time
-import tty
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from hardware.sim.pty_device import PtyDevice
 from hardware.xbee import FrameDecoder, checksum, encode_frame, escape
 from hardware.xbee_frames import (
     ADDR64_BROADCAST,
@@ -175,13 +174,8 @@ class XBeeCoordinatorTwin:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._master: int | None = None
-        self._slave: int | None = None
-        self.device: str | None = None
-        """The pty slave the symlink points at now."""
-        self._dir = link_dir or tempfile.mkdtemp(prefix="xbee-twin-")
-        self._own_dir = link_dir is None
-        self.port = os.path.join(self._dir, "ttyXBEE0")
+        self._pty = PtyDevice("ttyXBEE0", prefix="xbee-twin-", directory=link_dir)
+        self.port = self._pty.port
         """Path a driver opens (a symlink to the pty slave)."""
         self._silent = False
         self._corrupt = 0
@@ -207,10 +201,8 @@ class XBeeCoordinatorTwin:
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
-        self.unplug()
-        if self._own_dir:
-            with contextlib.suppress(OSError):
-                os.rmdir(self._dir)
+        with self._lock:
+            self._pty.close()
 
     def __enter__(self) -> XBeeCoordinatorTwin:
         return self.start()
@@ -222,36 +214,23 @@ class XBeeCoordinatorTwin:
     def unplug(self) -> None:
         """Pull the USB cable: close the pty and remove the port's path."""
         with self._lock:
-            for fd in (self._master, self._slave):
-                if fd is not None:
-                    with contextlib.suppress(OSError):
-                        os.close(fd)
-            self._master = self._slave = None
-            self.device = None
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(self.port)
+            self._pty.unplug()
 
     def replug(self) -> None:
         """Plug back in: a fresh pty behind the same path, decoder state reset."""
-        self.unplug()
-        master, slave = os.openpty()
-        # Raw mode: no echo, no line discipline, so binary frames pass unchanged.
-        tty.setraw(slave)
-        tty.setraw(master)
-        os.set_blocking(master, False)
-        device = os.ttyname(slave)
-        tmp = self.port + ".new"
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        os.symlink(device, tmp)
         with self._lock:
-            self._master, self._slave, self.device = master, slave, device
+            self._pty.unplug()
+            self._pty.plug()
             self._decoder = FrameDecoder(escaped=self.api_mode == 2)
-            os.replace(tmp, self.port)
 
     @property
     def plugged(self) -> bool:
-        return self._master is not None
+        return self._pty.plugged
+
+    @property
+    def device(self) -> str | None:
+        """The pty slave the symlink points at now."""
+        return self._pty.device
 
     def silence(self, on: bool = True) -> None:
         """Stop (or resume) sending samples and answering, as a hung radio does.
@@ -328,7 +307,7 @@ class XBeeCoordinatorTwin:
 
     def _write(self, data: bytes) -> None:
         with self._lock:
-            fd = self._master
+            fd = self._pty.master
             if fd is None:
                 return
             view = memoryview(data)
@@ -349,7 +328,7 @@ class XBeeCoordinatorTwin:
         if self.api_mode != 0:
             self.send_frame(ModemStatus(6).build())  # "coordinator started"
         while not self._stop.is_set():
-            fd = self._master
+            fd = self._pty.master
             if fd is None:
                 self._stop.wait(0.02)
                 continue
