@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import pytest
 
+from core.errors import DeviceError
 from core.grid import Pose
 from core.robot import RobotSpec
-from hardware.serialport import open_serial
+from hardware.serialport import SerialLink, open_serial
 from hardware.sim.firebird_twin import FirebirdTwin
 
 SCALE = 20.0
@@ -118,13 +120,34 @@ def test_keypad_echoes_every_byte_and_moves_until_stopped():
 
 
 def test_unplug_replug_keeps_the_path():
-    with FirebirdTwin("keypad") as twin:
-        first = twin.device
+    # The position firmware, because only the twin can answer PING: a raw pty echoes nothing
+    # by itself, but a keypad byte's echo could come from a cooked pty's line discipline.
+    twin = FirebirdTwin("position", speed_scale=SCALE)
+    path = twin.port
+    with twin, SerialLink(path, timeout_s=0.05, backoff=(0.02, 0.05)) as link:
+
+        def pong() -> bool:
+            """PING over the link (reopened when down) and see the twin's PONG come back."""
+            try:
+                link.write(b"PING\n")
+            except DeviceError:
+                return False
+            reply = b""
+            end = time.monotonic() + 0.5
+            while b"\n" not in reply and time.monotonic() < end:
+                reply += link.read(64)
+            return reply == b"PONG\n"
+
+        assert pong()
         twin.unplug()
         assert not twin.plugged and twin.device is None
+        assert not os.path.lexists(path)  # gone, as a pulled adapter's by-id link is
+        assert not pong() and not link.is_up
         twin.replug()
-        assert twin.plugged
-        with open_serial(twin.port, timeout_s=0.5) as port:
-            port.write(b"5")
-            assert port.read(1) == b"5"
-        assert twin.device is not None and first is not None
+        assert twin.plugged and twin.port == path
+        assert os.path.realpath(path) == twin.device  # the same path names the new pty
+        assert wait_for(pong)  # the link reopened `path` and the twin answers on it again
+        assert link.is_up
+    events = [e.what for e in twin.events()]
+    assert events.count("rx PING") >= 2
+    assert "rx PING" in events[events.index("replug") :]
