@@ -219,13 +219,13 @@ def test_interval_follows_the_injected_time() -> None:
 
 def test_unplug_removes_the_port_and_replug_brings_it_back() -> None:
     with XBeeCoordinatorTwin(ROUTERS, api_mode=1, interval_s=0, source=source) as twin:
-        first = twin.device
-        assert os.path.realpath(twin.port) == first
+        path = twin.port
+        assert os.path.realpath(path) == twin.device
         twin.unplug()
-        assert not os.path.exists(twin.port) and not twin.plugged
+        assert not os.path.lexists(path) and not twin.plugged
         twin.replug()
-        assert os.path.exists(twin.port) and twin.plugged
-        replies = exchange(twin.port, ATCommand(5, "NI").build(), escaped=False)
+        assert twin.port == path and twin.plugged and os.path.realpath(path) == twin.device
+        replies = exchange(path, ATCommand(5, "NI").build(), escaped=False)
         assert ATResponse(5, "NI", 0, b"FIELD-COORD") in replies
 
 
