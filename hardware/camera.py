@@ -225,10 +225,7 @@ class VideoSource(FrameSource):
             if not fresh:
                 raise DeviceError(f"{self.name}: no frame within {timeout_s:g} s")
             result = self._result
-        if isinstance(result, BaseException):
-            raise result
-        assert result is not None
-        return result
+        return _frame_or_raise(result)
 
     def grab(self, timeout_s: float) -> np.ndarray:
         if self.live:
@@ -243,10 +240,7 @@ class VideoSource(FrameSource):
             if not self._cond.wait_for(lambda: self._served >= target, timeout=timeout_s):
                 raise DeviceError(f"{self.name}: no frame within {timeout_s:g} s")
             result = self._result
-        if isinstance(result, BaseException):
-            raise result
-        assert result is not None
-        return result
+        return _frame_or_raise(result)
 
     def close(self) -> None:
         with self._cond:
@@ -255,6 +249,14 @@ class VideoSource(FrameSource):
         # The helper releases the capture itself; if it is stuck in OpenCV it is a
         # daemon thread and is left behind rather than blocking the caller.
         self._thread.join(timeout=0.5)
+
+
+def _frame_or_raise(result: np.ndarray | BaseException | None) -> np.ndarray:
+    """What a grab returns: the helper thread's frame, or its error raised in the caller."""
+    if isinstance(result, BaseException):
+        raise result
+    assert result is not None
+    return result
 
 
 def _looks_like_device(text: str) -> bool:

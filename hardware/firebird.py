@@ -187,9 +187,9 @@ class FirebirdDriver:
             self._account(report.command())
 
     # -- wire --------------------------------------------------------------------------
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, allowed: Callable[[], bool] | None = None) -> None:
         try:
-            self.link.write(data)
+            self.link.write(data, allowed=allowed)
         except LinkDown as exc:
             raise LinkFault(f"robot link down: {exc}") from exc
 
@@ -202,11 +202,9 @@ class FirebirdDriver:
     def _write_move(self, data: bytes, halts: int) -> bool:
         """Write a move line or key unless a stop came first; False when it was refused."""
         try:
-            self.link.write(data, allowed=lambda: self._halted(halts) is None)
+            self._write(data, allowed=lambda: self._halted(halts) is None)
         except WriteRefused:
             return False
-        except LinkDown as exc:
-            raise LinkFault(f"robot link down: {exc}") from exc
         return True
 
     def _stop_and_wait(self, send: bool = True) -> float | None:

@@ -225,6 +225,11 @@ class SerialLink:
         if not self._closed:
             self._set_state("down")
 
+    def _down(self, port: serial.SerialBase, exc: BaseException) -> LinkDown:
+        """Forget `port`, which failed with `exc`; the `LinkDown` to raise for it."""
+        self._lost(port, exc)
+        return LinkDown(f"{self.url}: link down ({exc})")
+
     def _current(self) -> serial.SerialBase | None:
         """The open port, reconnecting first when the link is down and a retry is due."""
         with self._state_lock:
@@ -301,6 +306,11 @@ class SerialLink:
             else:
                 self._write_chunks(port, fd, data, allowed)
 
+    def _gate(self, allowed: Callable[[], bool] | None) -> None:
+        """Under the wire lock, before each chunk: refuse the rest when the gate says no."""
+        if allowed is not None and not allowed():
+            raise WriteRefused(f"{self.url}: write refused (e-stop latched)")
+
     def _write_chunks(
         self, port: serial.SerialBase, fd: int, data: bytes, allowed: Callable[[], bool] | None
     ) -> None:
@@ -308,15 +318,13 @@ class SerialLink:
         deadline = time.monotonic() + float(port.write_timeout or 1.0)
         while view:
             with self._wire_lock:
-                if allowed is not None and not allowed():
-                    raise WriteRefused(f"{self.url}: write refused (e-stop latched)")
+                self._gate(allowed)
                 try:
                     n = os.write(fd, view)
                 except (BlockingIOError, InterruptedError):
                     n = 0
                 except OSError as exc:
-                    self._lost(port, exc)
-                    raise LinkDown(f"{self.url}: link down ({exc})") from exc
+                    raise self._down(port, exc) from exc
             view = view[n:]
             if not view:
                 return
@@ -326,8 +334,7 @@ class SerialLink:
             try:
                 select.select([], [fd], [], min(left, _WRITE_POLL_S))
             except (OSError, ValueError) as exc:
-                self._lost(port, exc)
-                raise LinkDown(f"{self.url}: link down ({exc})") from exc
+                raise self._down(port, exc) from exc
 
     def _write_whole(
         self, port: serial.SerialBase, data: bytes, allowed: Callable[[], bool] | None
@@ -335,16 +342,14 @@ class SerialLink:
         # A URL port (socket://, rfc2217://, loop://) has no descriptor to poll: one blocking
         # write under the wire lock, the best such a port allows.
         with self._wire_lock:
-            if allowed is not None and not allowed():
-                raise WriteRefused(f"{self.url}: write refused (e-stop latched)")
+            self._gate(allowed)
             try:
                 port.write(data)
                 port.flush()
             except serial.SerialTimeoutException as exc:
                 raise DeviceError(f"{self.url}: write timed out") from exc
             except _IO_ERRORS as exc:
-                self._lost(port, exc)
-                raise LinkDown(f"{self.url}: link down ({exc})") from exc
+                raise self._down(port, exc) from exc
 
     def write_urgent(self, data: bytes) -> None:
         """Write `data` now, ahead of every other writer: output still queued is discarded.
@@ -367,20 +372,9 @@ class SerialLink:
             except (BlockingIOError, InterruptedError):
                 sent = 0
             except _IO_ERRORS as exc:
-                self._lost(port, exc)
-                raise LinkDown(f"{self.url}: link down ({exc})") from exc
+                raise self._down(port, exc) from exc
         if sent < len(data):
             raise DeviceError(f"{self.url}: no room for an urgent write")
-
-    def reset_input(self) -> None:
-        """Drop whatever the device sent that nobody has read yet."""
-        port = self._port
-        if port is None:
-            return
-        try:
-            port.reset_input_buffer()
-        except _IO_ERRORS as exc:
-            self._lost(port, exc)
 
     def close(self) -> None:
         """Close the port for good; later reads and writes raise `LinkDown`."""

@@ -13,7 +13,8 @@ START = 0x7E
 ESCAPE = 0x7D
 XON = 0x11
 XOFF = 0x13
-_ESCAPE_RE = re.compile(rb"[\x7e\x7d\x11\x13]")
+_ESCAPE_RE = re.compile(b"[%s]" % re.escape(bytes((START, ESCAPE, XON, XOFF))))
+"""The bytes API mode 2 escapes."""
 
 MAX_FRAME_DATA = 20 + 256
 """Longest frame data the decoder accepts (276 bytes); a longer length field is corruption.
@@ -114,11 +115,9 @@ class FrameDecoder:
         end = len(buf)
         max_length = self.max_length
         while True:
-            s = buf.find(START, pos)
+            s = self._next_start(buf, pos, end)
             if s < 0:
-                self.dropped_bytes += end - pos
                 return end
-            self.dropped_bytes += s - pos
             pos = s
             if end - s < 3:
                 return pos
@@ -152,11 +151,9 @@ class FrameDecoder:
         end = len(buf)
         max_length = self.max_length
         while True:
-            s = buf.find(START, pos)
+            s = self._next_start(buf, pos, end)
             if s < 0:
-                self.dropped_bytes += end - pos
                 return end
-            self.dropped_bytes += s - pos
             pos = s
             nxt = buf.find(START, s + 1)
             if nxt >= 0:
@@ -195,6 +192,12 @@ class FrameDecoder:
             else:
                 self._bad(1)
                 pos = s + 1
+
+    def _next_start(self, buf: bytearray, pos: int, end: int) -> int:
+        """The first start byte at or after `pos` (-1: none); the bytes before it are dropped."""
+        s = buf.find(START, pos)
+        self.dropped_bytes += (end if s < 0 else s) - pos
+        return s
 
     def _bad(self, dropped: int) -> None:
         self.bad_frames += 1

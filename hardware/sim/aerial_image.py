@@ -361,6 +361,16 @@ class _Canvas:
         off = 0.5 * self.mpp - self.origin
         return np.array([[self.mpp, 0.0, off], [0.0, self.mpp, off], [0.0, 0.0, 1.0]])
 
+    def seen(self, mm_to_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        """The canvas as the camera sees it: warped by `mm_to_px`, ground replicated beyond."""
+        return cv2.warpPerspective(
+            self.img,
+            mm_to_px @ self.to_field_mm(),
+            size,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+
 
 # Mottling of the ground, soil and path: relative brightness amplitude, grain in mm.
 _TEXTURE_MM_PER_PX = 10.0
@@ -519,20 +529,8 @@ def render_aerial(scene: AerialScene) -> tuple[np.ndarray, AerialTruth]:
     # Canvas pixel -> field mm -> image pixel.
     iw, ih = scene.image_size
     gain_canvas = _texture_gain(scene, rng, line)
-    gain = cv2.warpPerspective(
-        gain_canvas.img,
-        mm_to_px @ gain_canvas.to_field_mm(),
-        (iw, ih),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
-    photo = cv2.warpPerspective(
-        canvas.img,
-        mm_to_px @ canvas.to_field_mm(),
-        (iw, ih),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
+    gain = gain_canvas.seen(mm_to_px, (iw, ih))
+    photo = canvas.seen(mm_to_px, (iw, ih))
     photo = _camera_effects(photo, gain, scene, rng)
     truth = AerialTruth(
         corners_px=_project(mm_to_px, np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float64)),
