@@ -147,7 +147,7 @@ class FirebirdDriver:
         """'up' when the port is open and the robot answers, else 'down'."""
         return "up" if self.link.is_up and self._replies.responsive else "down"
 
-    # -- time --------------------------------------------------------------------------
+    # -- time, and waiting for replies -------------------------------------------------
     def _real(self, seconds: float) -> float:
         return seconds / self._scale
 
