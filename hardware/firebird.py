@@ -3,27 +3,25 @@
 Wire formats are specified in docs/robot.md (hardware/firebird_wire.py builds them).
 `FirebirdDriver` is synchronous and thread-safe: one move at a time, while `stop`/`estop`
 go to the wire at once from any thread, on the stop's own path (hardware/firebird_stop.py),
-repeated until the robot acknowledges them. `AsyncFirebird` wraps it as a
-`core.devices.RobotLink`. docs/safety.md lists the invariants and the tests that hold them.
+repeated until the robot acknowledges them; hardware/firebird_replies.py reads its answers.
+`hardware.firebird_async.AsyncFirebird` wraps it as a `core.devices.RobotLink`.
+docs/safety.md lists the invariants and the tests that hold them.
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import math
-import queue
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 
 from core.devices import MoveOutcome
 from core.errors import DeviceError, InputError
 from core.grid import Pose
 from core.motion import Command, Forward, Rotate, apply
 from core.robot import RobotSpec
+from hardware.firebird_replies import STOP_KEY, Reply, ReplyReader
 from hardware.firebird_stop import StopSender
 from hardware.firebird_wire import (
     KEY_BUZZ_OFF,
@@ -38,9 +36,8 @@ from hardware.firebird_wire import (
 )
 from hardware.serialport import LinkDown, SerialLink, WriteRefused
 
-__all__ = ["AsyncFirebird", "DoneReport", "FirebirdDriver", "LinkFault", "parse_done"]
+__all__ = ["FirebirdDriver", "LinkFault"]
 
-_STOP_KEY = KEY_STOP.decode()
 STOP_REPEATS = 4
 """Unanswered repeats of a stop (one `ack_timeout_s` apart) before the link is declared down."""
 
@@ -50,15 +47,6 @@ class LinkFault(DeviceError):
 
     A stop was sent, and is repeated until the robot acknowledges it.
     """
-
-
-@dataclass(frozen=True)
-class _Item:
-    """Something from the reader thread, or a wake-up from stop()/estop()."""
-
-    kind: str  # "byte", "line", "halt", "down"
-    value: str
-    at: float  # driver clock time of arrival
 
 
 class FirebirdDriver:
@@ -98,31 +86,31 @@ class FirebirdDriver:
         self._keypad = spec.protocol == "keypad"
         self._clock = clock
         self._scale = float(time_scale)
-        self._on_link = on_link
         self._pose = start_pose
         self._pose_lock = threading.Lock()
         self._move_lock = threading.Lock()
-        self._rx: queue.Queue[_Item] = queue.Queue()
         self._estopped = False
         self._halts = 0  # stop()/estop() calls: a move started under another count is cut short
-        self._awaiting_ok = False  # position: a move line's OK has not come yet
         self._pose_uncertain = False
         self._moving = False
-        self._responsive = True
-        self._down_seen = False
-        self._last_rx = clock()
         self._closed = threading.Event()
-        self._linebuf = bytearray()
         self.stopper = StopSender(
             link,
             stop_frame(spec.protocol),
             period_s=spec.ack_timeout_s / self._scale,
             down_after=STOP_REPEATS,
-            on_down=lambda: self._set_responsive(False),
+            on_down=lambda: self._replies.set_responsive(False),
         )
         """The stop's own path; `stopper.writes` counts the stop frames written."""
-        self._reader = threading.Thread(target=self._read_loop, name="firebird-rx", daemon=True)
-        self._reader.start()
+        self._replies = ReplyReader(
+            link,
+            keypad=self._keypad,
+            stopper=self.stopper,
+            clock=clock,
+            time_scale=self._scale,
+            closed=self._closed,
+            on_link=on_link,
+        )
         self._heart: threading.Thread | None = None
 
     # -- public state ------------------------------------------------------------------
@@ -157,101 +145,51 @@ class FirebirdDriver:
     @property
     def link_state(self) -> str:
         """'up' when the port is open and the robot answers, else 'down'."""
-        return "up" if self.link.is_up and self._responsive else "down"
+        return "up" if self.link.is_up and self._replies.responsive else "down"
 
-    # -- time --------------------------------------------------------------------------
+    # -- time, and waiting for replies -------------------------------------------------
     def _real(self, seconds: float) -> float:
         return seconds / self._scale
 
-    def _get(self, until: float) -> _Item | None:
-        """The next item, or None once the clock passes `until`."""
-        left = until - self._clock()
-        try:
-            if left <= 0:
-                return self._rx.get_nowait()
-            return self._rx.get(timeout=self._real(left))
-        except queue.Empty:
-            return None
-
-    def _next(self, until: float) -> _Item | None:
-        """`_get`, but the link going down ends the wait with `LinkFault` (after a stop)."""
-        item = self._get(until)
+    def _next(self, until: float) -> Reply | None:
+        """The next reply by `until`; the link going down ends the wait with `LinkFault`."""
+        item = self._replies.get(until)
         if item is not None and item.kind == "down":
             raise LinkFault("robot link down; stop sent (repeated until the robot answers)")
         return item
 
     def _drain(self) -> None:
         """Drop stale input before a new exchange; a late DONE still counts in the pose."""
-        while True:
-            try:
-                item = self._rx.get_nowait()
-            except queue.Empty:
-                return
-            report = parse_done(item.value) if item.kind == "line" else None
-            if report is not None:
-                self._account(report.command())
+        while (item := self._replies.next_waiting()) is not None:
+            self._account_done(item)
 
-    # -- reader ------------------------------------------------------------------------
-    def _read_loop(self) -> None:
-        while not self._closed.is_set():
-            try:
-                data = self.link.read_available()
-            except LinkDown:
-                return
-            if not data:
-                self._check_down()
-                continue
-            at = self._clock()
-            self._last_rx = at
-            self._down_seen = False
-            self._set_responsive(True)
-            if self._keypad:
-                for b in data:
-                    self._on_byte(chr(b), at)
-                continue
-            self._linebuf.extend(data)
-            while b"\n" in self._linebuf:
-                raw, _, rest = self._linebuf.partition(b"\n")
-                self._linebuf = bytearray(rest)
-                text = raw.decode("ascii", errors="replace").strip()
-                if text and not text.startswith("#"):
-                    self._on_line(text, at)
-            if len(self._linebuf) > 256:
-                self._linebuf.clear()  # noise without newlines: never grow unbounded
+    def _await(
+        self, wanted: Callable[[Reply], bool], until: float, halts: int | None = None
+    ) -> Reply | None:
+        """The first item `wanted`, or None at `until` (or once halted, given `halts`).
 
-    def _check_down(self) -> None:
-        if not self.link.is_up and not self._down_seen and not self._closed.is_set():
-            self._down_seen = True
-            self._rx.put(_Item("down", "down", self._clock()))
+        Every reply is waited for here. DONE lines passed over still count in the pose,
+        and the link going down ends the wait with `LinkFault`.
+        """
+        while halts is None or self._halted(halts) is None:
+            item = self._next(until)
+            if item is None:
+                return None
+            if wanted(item):
+                return item
+            self._account_done(item)
+        return None
 
-    def _on_byte(self, key: str, at: float) -> None:
-        if key == _STOP_KEY and self.stopper.pending:
-            self.stopper.acknowledged(at)
-        self._rx.put(_Item("byte", key, at))
-
-    def _on_line(self, text: str, at: float) -> None:
-        if text == "OK" or text.startswith("ERR"):
-            if self._awaiting_ok:
-                # In order: the first answer after a move line is the move's, not the stop's.
-                self._awaiting_ok = False
-            elif text == "OK" and self.stopper.pending:
-                self.stopper.acknowledged(at)
-        elif self.stopper.pending and text.startswith("DONE") and text.endswith("STOPPED"):
-            self.stopper.acknowledged(at)
-        self._rx.put(_Item("line", text, at))
-
-    def _set_responsive(self, value: bool) -> None:
-        if value == self._responsive:
-            return
-        self._responsive = value
-        if self._on_link is not None:
-            with contextlib.suppress(Exception):
-                self._on_link("up" if value else "down")
+    def _account_done(self, item: Reply) -> None:
+        """A DONE line, wherever it turns up, adds what the robot executed to the pose."""
+        report = parse_done(item.value) if item.kind == "line" else None
+        if report is not None:
+            self._account(report.command())
 
     # -- wire --------------------------------------------------------------------------
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, allowed: Callable[[], bool] | None = None) -> None:
         try:
-            self.link.write(data)
+            self.link.write(data, allowed=allowed)
         except LinkDown as exc:
             raise LinkFault(f"robot link down: {exc}") from exc
 
@@ -264,11 +202,9 @@ class FirebirdDriver:
     def _write_move(self, data: bytes, halts: int) -> bool:
         """Write a move line or key unless a stop came first; False when it was refused."""
         try:
-            self.link.write(data, allowed=lambda: self._halted(halts) is None)
+            self._write(data, allowed=lambda: self._halted(halts) is None)
         except WriteRefused:
             return False
-        except LinkDown as exc:
-            raise LinkFault(f"robot link down: {exc}") from exc
         return True
 
     def _stop_and_wait(self, send: bool = True) -> float | None:
@@ -287,7 +223,7 @@ class FirebirdDriver:
         Raises `DeviceError` when the first write failed; the stop is repeated anyway.
         """
         self._halts += 1
-        self._rx.put(_Item("halt", "abort", self._clock()))
+        self._replies.halt("abort")
         if not self.stopper.send():
             raise DeviceError(f"stop not written: {self.stopper.last_error}; repeating")
 
@@ -299,7 +235,7 @@ class FirebirdDriver:
         """
         self._estopped = True
         self._halts += 1
-        self._rx.put(_Item("halt", "estop", self._clock()))
+        self._replies.halt("estop")
         if not self.stopper.send():
             raise DeviceError(f"e-stop not written: {self.stopper.last_error}; repeating")
 
@@ -345,7 +281,7 @@ class FirebirdDriver:
                 raise
             finally:
                 self._moving = False
-                self._awaiting_ok = False
+                self._replies.awaiting_ok = False
 
     def _unanswered_stop(self) -> None:
         """A stop still unanswered from before: no new move until the robot answers it."""
@@ -363,13 +299,8 @@ class FirebirdDriver:
 
     def _await_echo(self, want: str, until: float, halts: int | None = None) -> float | None:
         """The arrival time of the echo of `want`; None at `until` (or once halted)."""
-        while halts is None or self._halted(halts) is None:
-            item = self._next(until)
-            if item is None:
-                return None
-            if item.kind == "byte" and item.value == want:
-                return item.at
-        return None
+        item = self._await(lambda i: i.kind == "byte" and i.value == want, until, halts)
+        return None if item is None else item.at
 
     def _move_keypad(self, cmd: Command, amount: float, halts: int) -> MoveOutcome:
         key = key_for(cmd)
@@ -409,25 +340,20 @@ class FirebirdDriver:
 
     def _drive_keypad(self, end: float, halts: int) -> str | None:
         """Wait out the timed run; the reason it ended early, or None."""
-        while (reason := self._halted(halts)) is None:
-            item = self._next(end)
-            if item is None:
-                return None
-            if item.kind == "byte" and item.value == _STOP_KEY:
-                # Somebody else stopped it (another program on the port, a human).
-                self.stopper.acknowledged(item.at)
-                return "abort"
-        return reason
+        item = self._await(_is_stop_echo, end, halts)
+        if item is not None:
+            # Somebody else stopped it (another program on the port, a human).
+            self.stopper.acknowledged(item.at)
+            return "abort"
+        return self._halted(halts)
 
     def _started_before_stop(self) -> float | None:
         """After an early halt: the key's echo time if it arrives before the stop's echo."""
-        until = self._clock() + self.spec.ack_timeout_s
-        while True:
-            item = self._next(until)
-            if item is None or (item.kind == "byte" and item.value == _STOP_KEY):
-                return None
-            if item.kind == "byte" and item.value in MOVE_KEYS:
-                return item.at
+        item = self._await(
+            lambda i: i.kind == "byte" and (i.value == STOP_KEY or i.value in MOVE_KEYS),
+            self._clock() + self.spec.ack_timeout_s,
+        )
+        return None if item is None or item.value == STOP_KEY else item.at
 
     def _keypad_outcome(
         self,
@@ -450,42 +376,26 @@ class FirebirdDriver:
     def _await_line(
         self, accept: Callable[[str], bool], until: float, halts: int | None = None
     ) -> str | None:
-        """The first line `accept`s, or None at `until` (or once halted, given `halts`).
-
-        DONE lines seen while waiting for something else are still accounted in the pose.
-        """
-        while halts is None or self._halted(halts) is None:
-            item = self._next(until)
-            if item is None:
-                return None
-            if item.kind != "line":
-                continue
-            if accept(item.value):
-                return item.value
-            report = parse_done(item.value)
-            if report is not None:
-                self._account(report.command())
-        return None
+        """The first line `accept`s, or None at `until` (or once halted, given `halts`)."""
+        item = self._await(lambda i: i.kind == "line" and accept(i.value), until, halts)
+        return None if item is None else item.value
 
     def _await_done(self, op: str, until: float) -> DoneReport | None:
         """The DONE of `op` (accounted in the pose), or None at `until`."""
-        while True:
-            line = self._await_line(lambda s: s.startswith("DONE"), until)
-            if line is None:
-                return None
-            report = parse_done(line)
-            if report is None:
-                continue
-            self._account(report.command())
-            if report.op == op:
-                return report
-            raise DeviceError(f"robot reported DONE {report.op} during a move {op}")
+        line = self._await_line(lambda s: parse_done(s) is not None, until)
+        report = None if line is None else parse_done(line)
+        if report is None:
+            return None
+        self._account(report.command())
+        if report.op == op:
+            return report
+        raise DeviceError(f"robot reported DONE {report.op} during a move {op}")
 
     def _send_line(self, text: str, halts: int) -> bool:
-        self._awaiting_ok = True
+        self._replies.awaiting_ok = True
         if self._write_move(text.encode("ascii") + b"\n", halts):
             return True
-        self._awaiting_ok = False
+        self._replies.awaiting_ok = False
         return False
 
     def _move_position(self, cmd: Command, halts: int) -> MoveOutcome:
@@ -568,9 +478,7 @@ class FirebirdDriver:
             if self._keypad:
                 # Stop is the one byte that is harmless in every keypad firmware variant.
                 self._write(KEY_STOP)
-                ok = (
-                    self._await_echo(_STOP_KEY, self._clock() + self.spec.ack_timeout_s) is not None
-                )
+                ok = self._await_echo(STOP_KEY, self._clock() + self.spec.ack_timeout_s) is not None
             else:
                 self._write(b"PING\n")
                 line = self._await_line(
@@ -579,7 +487,7 @@ class FirebirdDriver:
                 ok = line is not None
         except LinkFault:
             ok = False
-        self._set_responsive(ok)
+        self._replies.set_responsive(ok)
         return ok
 
     def battery_v(self) -> float | None:
@@ -614,14 +522,14 @@ class FirebirdDriver:
                 self._write(KEY_BUZZ_OFF)
                 off = self._await_echo(KEY_BUZZ_OFF.decode(), self._clock() + ack)
                 return on is not None and off is not None
-            self._awaiting_ok = True
+            self._replies.awaiting_ok = True
             try:
                 self._write(f"BUZZ {round(seconds * 1000)}\n".encode("ascii"))
                 line = self._await_line(
                     lambda s: s == "OK" or s.startswith("ERR"), self._clock() + ack
                 )
             finally:
-                self._awaiting_ok = False
+                self._replies.awaiting_ok = False
             return line == "OK"
 
     def heartbeat(self) -> bool:
@@ -632,11 +540,11 @@ class FirebirdDriver:
         """
         if not self.link.is_up and not self._move_lock.locked():
             # Let the link try to reconnect; reads happen in the reader thread.
-            self._set_responsive(False)
-        if self._clock() - self._last_rx < self.spec.heartbeat_s:
-            return self._responsive
+            self._replies.set_responsive(False)
+        if self._clock() - self._replies.last_rx < self.spec.heartbeat_s:
+            return self._replies.responsive
         if not self._move_lock.acquire(blocking=False):
-            return self._responsive
+            return self._replies.responsive
         try:
             return self._ping_locked()
         finally:
@@ -661,7 +569,7 @@ class FirebirdDriver:
         self._closed.set()
         self.stopper.close()
         self.link.close()
-        self._reader.join(timeout=2.0)
+        self._replies.join(timeout_s=2.0)
         if self._heart is not None:
             self._heart.join(timeout=2.0)
 
@@ -672,63 +580,8 @@ class FirebirdDriver:
         self.close()
 
 
-class AsyncFirebird:
-    """`core.devices.RobotLink` over a `FirebirdDriver`.
-
-    Moves run one at a time in a dedicated worker thread; stop and e-stop are written on
-    the caller's thread at once (they never block) and never wait for the running move.
-    """
-
-    def __init__(self, driver: FirebirdDriver) -> None:
-        self.driver = driver
-        self._mover = ThreadPoolExecutor(max_workers=1, thread_name_prefix="firebird-move")
-
-    async def move(self, command: Command) -> MoveOutcome:
-        """Execute one command in the mover thread.
-
-        Cancelling the awaiting task stops the robot (the thread's move then ends with
-        reason `abort`); it never leaves the robot driving unattended.
-        """
-        loop = asyncio.get_running_loop()
-        future = loop.run_in_executor(self._mover, self.driver.move, command)
-        try:
-            return await asyncio.shield(future)
-        except asyncio.CancelledError:
-            with contextlib.suppress(DeviceError):
-                self.driver.stop()
-            raise
-
-    async def stop(self) -> None:
-        # Called on the loop itself: the stop's write never blocks, and a thread pool busy
-        # with other work (map rebuilds, the store) must not hold it up.
-        self.driver.stop()
-
-    async def estop(self) -> None:
-        self.driver.estop()
-
-    async def reset(self) -> None:
-        self.driver.reset()
-
-    async def ping(self) -> bool:
-        return await asyncio.to_thread(self.driver.ping)
-
-    async def battery_v(self) -> float | None:
-        return await asyncio.to_thread(self.driver.battery_v)
-
-    async def heartbeat(self) -> bool:
-        return await asyncio.to_thread(self.driver.heartbeat)
-
-    @property
-    def pose(self) -> Pose:
-        return self.driver.pose
-
-    @property
-    def estopped(self) -> bool:
-        return self.driver.estopped
-
-    async def close(self) -> None:
-        await asyncio.to_thread(self.driver.close)
-        self._mover.shutdown(wait=False, cancel_futures=True)
+def _is_stop_echo(item: Reply) -> bool:
+    return item.kind == "byte" and item.value == STOP_KEY
 
 
 def _done_of(line: str, op: str) -> bool:
