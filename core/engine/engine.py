@@ -29,7 +29,18 @@ from core import mission as missions
 from core import planner
 from core.clock import Clock, SystemClock
 from core.devices import Camera, HistoryStore, MoveOutcome, RobotLink, SensorFeed
-from core.engine_settings import EngineSettings
+from core.engine.settings import EngineSettings
+from core.engine.snapshot import map_block
+from core.engine.store_queue import NoHistory, RunBlocking, StoreQueue
+from core.engine.subscription import Subscription
+from core.engine.trip import (
+    FINAL_STATES,
+    MissionKind,
+    MissionRun,
+    TripStopped,
+    advance,
+    describe_outcome,
+)
 from core.errors import DeviceError, FieldwatchError, InputError, PlanError
 from core.events import (
     ActiveMission,
@@ -52,7 +63,7 @@ from core.events import (
     inspection_fields,
     snapshot_message,
 )
-from core.grid import Cell, FieldMap, Pose, field_map_to_dict, home_pose
+from core.grid import Cell, FieldMap, Pose, home_pose
 from core.mission import InspectionResult, Leg, Stop, Trip, ViewpointValue
 from core.motion import Command, normalize_deg
 from core.safety import EstopLatch
@@ -64,17 +75,7 @@ from core.sensors import (
     SensorSpec,
     convert,
 )
-from core.store_queue import NoHistory, RunBlocking, StoreQueue
-from core.subscription import Subscription
 from core.trend import add_point
-from core.trip import (
-    FINAL_STATES,
-    MissionKind,
-    MissionRun,
-    TripStopped,
-    advance,
-    describe_outcome,
-)
 
 log = logging.getLogger("fieldwatch.engine")
 
@@ -1552,15 +1553,6 @@ class Engine:
 def _payload(message: Message) -> Message:
     """An event message without what the event log stores in columns of its own."""
     return {k: v for k, v in message.items() if k not in ("type", "kind", "time")}
-
-
-def map_block(fmap: FieldMap) -> Message:
-    """The snapshot's `map`: the `fieldwatch map --json` document plus each subfield's sensor."""
-    block = field_map_to_dict(fmap)
-    for sub in block.get("subfields", []):
-        cell = fmap.sensors.get(sub["id"])
-        sub["sensor"] = None if cell is None else [int(cell[0]), int(cell[1])]
-    return block
 
 
 def _ok(cid: Any, **fields: Any) -> Message:
