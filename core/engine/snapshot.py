@@ -2,8 +2,22 @@
 
 from __future__ import annotations
 
-from core.events import Message
+from typing import TYPE_CHECKING
+
+from core.events import (
+    ActiveMission,
+    EngineState,
+    LastInspection,
+    Message,
+    MissionView,
+    RobotView,
+    SubfieldView,
+)
 from core.grid import FieldMap, field_map_to_dict
+
+if TYPE_CHECKING:
+    from core.engine.live import Live, LiveSubfield
+    from core.engine.trip import MissionRun
 
 
 def map_block(fmap: FieldMap) -> Message:
@@ -13,3 +27,63 @@ def map_block(fmap: FieldMap) -> Message:
         cell = fmap.sensors.get(sub["id"])
         sub["sensor"] = None if cell is None else [int(cell[0]), int(cell[1])]
     return block
+
+
+def build_snapshot(live: Live, now: float) -> EngineState:
+    """Every subfield, the robot (with the running trip), the missions shown, links and map."""
+    queued = live.queued_subfields()
+    m = live.current
+    shown = [*live.finished, *([] if m is None else [m.id]), *live.queue]
+    return EngineState(
+        time_s=now,
+        subfields=tuple(_subfield_view(s, now, s.id in queued) for s in live.subs.values()),
+        robot=RobotView(
+            live.robot_state,
+            live.pose,
+            live.cell(),
+            live.battery,
+            None if m is None else _active(m),
+            live.command,
+        ),
+        missions=tuple(
+            MissionView(x.id, tuple(x.subfields), x.state, x.reason)
+            for x in (live.missions[i] for i in shown)
+        ),
+        auto_dispatch=live.auto,
+        links=dict(live.links),
+        map=live.map_block,
+    )
+
+
+def _subfield_view(sub: LiveSubfield, now: float, queued: bool) -> SubfieldView:
+    t = sub.tracker
+    last = sub.last
+    cooling = sub.cooldown_until is not None and sub.cooldown_until > now
+    return SubfieldView(
+        id=sub.id,
+        state=t.state,
+        vwc_pct=t.vwc_pct,
+        sensor_v=sub.sensor_v,
+        age_s=t.age_s(now),
+        history=tuple(sub.history),
+        cooldown_until_s=sub.cooldown_until if cooling else None,
+        last_inspection=None
+        if last is None
+        else LastInspection(last.verdict, last.mean_vwc_pct, last.time_s),
+        node=sub.node,
+        name=sub.name,
+        queued=queued,
+    )
+
+
+def _active(m: MissionRun) -> ActiveMission:
+    return ActiveMission(
+        m.id,
+        tuple(m.subfields),
+        m.leg,
+        m.legs,
+        m.path,
+        tuple(m.driven),
+        m.viewpoints,
+        m.leg_path,
+    )

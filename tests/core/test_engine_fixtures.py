@@ -15,13 +15,20 @@ import math
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
 
 from core.clock import ManualClock
 from core.devices import MoveOutcome
+from core.engine import EngineSettings
+from core.engine.live import Live
+from core.engine.status import Status
+from core.engine.store_queue import NoHistory, StoreQueue
 from core.errors import DeviceError
+from core.events import Event
 from core.grid import Cell, FieldMap, Pose, Subfield
 from core.motion import Command, Forward, Rotate, apply, normalize_deg
 from core.sensors import SensorSample, SensorSpec
@@ -331,6 +338,89 @@ async def wait_for(
             raise AssertionError(f"condition not met within {wall_s} s of real time")
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(clock.sleep(step_s), left)
+
+
+class RecordingStore(NoHistory):
+    """A HistoryStore that keeps nothing but a log of what it was asked to write, in order;
+    missions get ids from 1 up."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, tuple[Any, ...]]] = []
+        self._ids = 0
+
+    def named(self, method: str) -> list[tuple[Any, ...]]:
+        return [args for name, args in self.calls if name == method]
+
+    def add_batch(self, readings: Any, alarms: Any = (), events: Any = ()) -> None:
+        self.calls.append(("add_batch", (list(readings), list(alarms), list(events))))
+
+    def add_alarm(self, change: Any) -> int:
+        self.calls.append(("add_alarm", (change,)))
+        return 0
+
+    def create_mission(self, subfields: Any, time: float | None = None, state: Any = "") -> int:
+        self.calls.append(("create_mission", (list(subfields), time)))
+        self._ids += 1
+        return self._ids
+
+    def set_mission_state(self, *args: Any) -> None:
+        self.calls.append(("set_mission_state", args))
+
+    def set_mission_subfields(self, mission_id: int, subfields: Any) -> None:
+        self.calls.append(("set_mission_subfields", (mission_id, list(subfields))))
+
+    def add_leg(self, *args: Any) -> int:
+        self.calls.append(("add_leg", args))
+        return 0
+
+    def add_inspection(self, result: Any, frames: Any = ()) -> int:
+        self.calls.append(("add_inspection", (result, list(frames))))
+        return 0
+
+
+class Published:
+    """A `Publish` that keeps each message and the `stored` it was published with."""
+
+    def __init__(self) -> None:
+        self.messages: list[dict[str, Any]] = []
+        self.stored: list[bool | None] = []
+
+    def __call__(self, event: Event, *, stored: bool | None = None) -> None:
+        self.messages.append(event.to_message())
+        self.stored.append(stored)
+
+    def kinds(self, kind: str) -> list[dict[str, Any]]:
+        return [m for m in self.messages if m["kind"] == kind]
+
+
+@dataclass
+class Seam:
+    """The plain collaborators the engine's parts take: the live state of `make_field()`, a
+    virtual clock, an inline store queue over a `RecordingStore`, what was published."""
+
+    clock: ManualClock
+    fmap: FieldMap
+    settings: EngineSettings
+    live: Live
+    store: RecordingStore
+    publish: Published
+    status: Status
+    stores: StoreQueue
+
+    def common(self) -> dict[str, Any]:
+        """The keyword arguments every part takes."""
+        return {"settings": self.settings, "clock": self.clock, "stores": self.stores}
+
+
+def make_seam(settings: EngineSettings | None = None, fmap: FieldMap | None = None) -> Seam:
+    clock = ManualClock()
+    fmap = fmap or make_field()
+    settings = settings or EngineSettings()
+    live = Live.for_field(fmap, specs(), settings, dock_pose(fmap))
+    publish = Published()
+    status = Status(live, publish, clock)
+    stores = StoreQueue(None, status.store_failed)
+    return Seam(clock, fmap, settings, live, RecordingStore(), publish, status, stores)
 
 
 # -- the fakes do what they say ----------------------------------------------------------------

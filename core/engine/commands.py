@@ -1,0 +1,158 @@
+"""The command handler: a control-protocol command (a dict, or one line of JSON) -> the call
+it asks for -> its reply. It never raises; e-stop is acted on before anything else is read."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Sequence
+from typing import Any, Literal, Protocol
+
+from core.clock import Clock
+from core.errors import FieldwatchError, InputError
+from core.events import Message, inspection_fields
+from core.grid import FieldMap
+from core.mission import InspectionResult
+
+log = logging.getLogger("fieldwatch.engine")
+
+
+class Controls(Protocol):
+    """The calls commands make: the engine's public API (`core.engine.Engine`)."""
+
+    @property
+    def clock(self) -> Clock: ...
+    @property
+    def latch_generation(self) -> int: ...
+    @property
+    def auto_dispatch(self) -> bool: ...
+    async def estop(self) -> None: ...
+    async def abort(self, reason: str = ...) -> bool: ...
+    async def reset(self, seen: int | None = None) -> None: ...
+    async def inspect(
+        self, subfields: Sequence[str] | Literal["dry"], *, quick: bool | None = None
+    ) -> tuple[int | None, list[str]]: ...
+    async def switch_auto_dispatch(self, on: bool) -> None: ...
+    async def refresh_map(self) -> FieldMap: ...
+    async def return_to_dock(self) -> int: ...
+    def history(self, limit: int = 50) -> list[Message]: ...
+    def snapshot_message(self) -> Message: ...
+
+
+class CommandHandler:
+    """Turns protocol commands into calls on `controls` and their results into replies."""
+
+    def __init__(self, controls: Controls) -> None:
+        self._controls = controls
+
+    async def handle(self, cmd: Any, *, seen_latch: int | None = None) -> Message:
+        """One protocol command -> its reply. Never raises.
+
+        `seen_latch` is the e-stop latch's generation when the command arrived (default: now):
+        a `reset` clears only e-stops pressed before it, however long it waited in a queue.
+        """
+        c = self._controls
+        seen = c.latch_generation if seen_latch is None else seen_latch
+        cid = _reply_id(cmd)
+        try:
+            if not isinstance(cmd, dict):
+                raise InputError("a command is a JSON object")
+            name = cmd.get("cmd")
+            if name == "estop":
+                await c.estop()
+                return ok(cid)
+            if not isinstance(name, str):
+                raise InputError('a command needs a "cmd" string')
+            return await self._handle(cid, name, cmd, seen)
+        except FieldwatchError as exc:
+            return err(cid, str(exc))
+        except Exception as exc:  # a command must never take the engine down
+            log.exception("command %r failed", cmd)
+            return err(cid, f"internal error: {type(exc).__name__}: {exc}")
+
+    async def handle_line(self, line: str | bytes, *, seen_latch: int | None = None) -> Message:
+        """A protocol command as one line of JSON -> its reply. Never raises."""
+        try:
+            cmd = json.loads(line)
+        except (ValueError, UnicodeDecodeError) as exc:
+            return err(None, f"malformed command line: {exc}")
+        except RecursionError:
+            return err(None, "malformed command line: nested too deeply")
+        return await self.handle(cmd, seen_latch=seen_latch)
+
+    async def _handle(self, cid: Any, name: str, cmd: dict[str, Any], seen: int) -> Message:
+        c = self._controls
+        if name == "inspect":
+            quick = cmd.get("quick")
+            if quick is not None and not isinstance(quick, bool):
+                raise InputError('"quick" must be true or false')
+            mid, merged = await c.inspect(_inspect_target(cmd), quick=quick)
+            return ok(cid, mission=mid, merged=merged)
+        if name == "abort":
+            return ok(cid, aborted=await c.abort())
+        if name == "reset":
+            await c.reset(seen)
+            return ok(cid)
+        if name == "auto_dispatch":
+            on = cmd.get("on")
+            if not isinstance(on, bool):
+                raise InputError('auto_dispatch needs "on": true or false')
+            await c.switch_auto_dispatch(on)
+            return ok(cid, auto_dispatch=c.auto_dispatch)
+        if name == "refresh_map":
+            fmap = await c.refresh_map()
+            return ok(cid, subfields=len(fmap.subfields))
+        if name == "history":
+            limit = cmd.get("limit", 50)
+            if not isinstance(limit, int) or isinstance(limit, bool) or limit < 0:
+                raise InputError('"limit" must be a non-negative integer')
+            return ok(cid, inspections=c.history(limit))
+        if name == "dock":
+            return ok(cid, mission=await c.return_to_dock())
+        if name == "snapshot":
+            return ok(cid, snapshot=c.snapshot_message())
+        if name == "ping":
+            return ok(cid, time=c.clock.iso())
+        raise InputError(f"unknown command {name!r}")
+
+
+def _reply_id(cmd: Any) -> Any:
+    """The command's `id` when it can go back out as JSON, else None."""
+    cid = cmd.get("id") if isinstance(cmd, dict) else None
+    if not isinstance(cid, (int, str, float)) or isinstance(cid, bool):
+        return None
+    if isinstance(cid, float) and not math.isfinite(cid):
+        return None  # NaN or infinity cannot go back out as JSON
+    return cid
+
+
+def _inspect_target(cmd: dict[str, Any]) -> Sequence[str] | Literal["dry"]:
+    if cmd.get("dry") is True:
+        return "dry"
+    if "subfields" in cmd:
+        subs = cmd["subfields"]
+        if not isinstance(subs, list) or not all(isinstance(s, str) for s in subs):
+            raise InputError('"subfields" must be a list of subfield ids')
+        return subs
+    if isinstance(cmd.get("subfield"), str):
+        return [cmd["subfield"]]
+    raise InputError('inspect needs "subfield", "subfields" or "dry": true')
+
+
+def history_messages(
+    results: Sequence[InspectionResult], limit: int, clock: Clock
+) -> list[Message]:
+    """The latest `limit` inspection results, oldest first, as protocol dicts."""
+    if limit == 0:
+        return []
+    items = list(results)[-limit:]
+    return [{"time": clock.iso(r.time_s), **inspection_fields(r)} for r in items]
+
+
+def ok(cid: Any, **fields: Any) -> Message:
+    return {"type": "reply", "id": cid, "ok": True, **fields}
+
+
+def err(cid: Any, error: str) -> Message:
+    return {"type": "reply", "id": cid, "ok": False, "error": error}
