@@ -75,16 +75,15 @@ class Engine:
         )
         # Calls go to the store's own methods; with no store, to one that keeps nothing.
         history: HistoryStore = store if store is not None else NoHistory()
-        self._history = history
         self._stores = StoreQueue(run_blocking if store is not None else None, self._store_failed)
         self._bus = EventBus(self._stores, store, settings.subscriber_queue)
         publish = self._bus.publish
         self._status = status = Status(live, publish, self._clock)
         common = {"settings": settings, "clock": self._clock, "stores": self._stores}
-        said = {"status": status, "publish": publish}
+        announce = {"status": status, "publish": publish}
         self._queue = queue = MissionQueue(live, history=history, publish=publish, **common)
         self._monitor = monitor = Monitor(
-            live, specs=sensors, store=store, enqueue=queue.enqueue, feed=feed, **said, **common
+            live, specs=sensors, store=store, enqueue=queue.enqueue, feed=feed, **announce, **common
         )
         self._house = house = Housekeeping(
             live,
@@ -102,7 +101,7 @@ class Engine:
             estimator=estimator,
             camera=camera,
             report=report,
-            **said,
+            **announce,
             **common,
         )
         self._runner = MissionRunner(
@@ -114,7 +113,7 @@ class Engine:
             poll_battery=house.poll_battery,
             localise=localise,
             run_compute=run_compute,
-            **said,
+            **announce,
             **common,
         )
         self._commands = CommandHandler(self)

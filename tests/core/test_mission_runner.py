@@ -61,14 +61,14 @@ def make_trip(settings: EngineSettings | None = None, **robot_kw: Any) -> Trip:
     seam = make_seam(settings or EngineSettings(viewpoints=2))
     robot = FakeRobot(seam.clock, seam.fmap, dock_pose(seam.fmap), **robot_kw)
     camera = FakeCamera(robot, TRUTH)
-    said = {"status": seam.status, "publish": seam.publish}
+    announce = {"status": seam.status, "publish": seam.publish}
     queue = MissionQueue(seam.live, history=seam.store, publish=seam.publish, **seam.common())
     inspector = Inspector(
         seam.live,
         history=seam.store,
         estimator=estimate_from_truth(camera),
         camera=camera,
-        **said,
+        **announce,
         **seam.common(),
     )
     trip = Trip(seam, robot, camera, queue, None)  # type: ignore[arg-type]
@@ -84,7 +84,7 @@ def make_trip(settings: EngineSettings | None = None, **robot_kw: Any) -> Trip:
         queue=queue,
         inspector=inspector,
         poll_battery=poll_battery,
-        **said,
+        **announce,
         **seam.common(),
     )
     return trip
