@@ -35,7 +35,8 @@ class Trip:
     camera: FakeCamera
     queue: MissionQueue
     runner: MissionRunner
-    battery_polls: int = 0
+    battery_polls: list[bool]
+    """Each battery poll the runner asked for (its `force`)."""
 
     def ends(self) -> list[tuple[int, str, Any]]:
         return [
@@ -71,13 +72,13 @@ def make_trip(settings: EngineSettings | None = None, **robot_kw: Any) -> Trip:
         **announce,
         **seam.common(),
     )
-    trip = Trip(seam, robot, camera, queue, None)  # type: ignore[arg-type]
+    polls: list[bool] = []
 
     async def poll_battery(force: bool = False) -> None:
-        trip.battery_polls += 1
+        polls.append(force)
         seam.live.battery = robot.battery
 
-    trip.runner = MissionRunner(
+    runner = MissionRunner(
         seam.live,
         robot=robot,
         history=seam.store,
@@ -87,7 +88,7 @@ def make_trip(settings: EngineSettings | None = None, **robot_kw: Any) -> Trip:
         **announce,
         **seam.common(),
     )
-    return trip
+    return Trip(seam, robot, camera, queue, runner, polls)
 
 
 async def run_one(trip: Trip, subfields: list[str]) -> int:
@@ -116,7 +117,7 @@ async def test_a_trip_looks_at_each_viewpoint_judges_and_docks() -> None:
     legs = seam.store.named("add_leg")
     assert [a[1] for a in legs] == list(range(1, len(trip.robot.moves) + 1))
     assert legs[-1][3] == seam.live.pose
-    assert trip.battery_polls == 4  # after each viewpoint
+    assert trip.battery_polls == [True] * 4  # forced, after each viewpoint
     states = [e["state"] for e in seam.publish.kinds("robot")]
     assert "driving" in states and "inspecting" in states and "returning" in states
 
