@@ -6,16 +6,26 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from typing import Protocol
 
 from core.clock import Clock
 from core.devices import HistoryStore, RobotLink
-from core.engine.live import Live
-from core.engine.monitor import Monitor
+from core.engine.live import Live, LiveSubfield
 from core.engine.settings import EngineSettings
 from core.engine.status import Status
 from core.engine.store_queue import StoreQueue
+from core.sensors import AlarmChange
 
 log = logging.getLogger("fieldwatch.engine")
+
+
+class Alarms(Protocol):
+    """What housekeeping hands the monitor (`core.engine.monitor.Monitor`)."""
+
+    async def on_alarm(
+        self, sub: LiveSubfield, ch: AlarmChange, *, stored: bool = True
+    ) -> None: ...
+    async def maybe_dispatch(self, sub: LiveSubfield, vwc: float | None) -> None: ...
 
 
 class Housekeeping:
@@ -31,7 +41,7 @@ class Housekeeping:
         status: Status,
         stores: StoreQueue,
         history: HistoryStore,
-        monitor: Monitor,
+        monitor: Alarms,
         wake: Callable[[], None],
     ) -> None:
         self._live = live

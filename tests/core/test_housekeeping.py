@@ -38,7 +38,7 @@ def make_house(seam: Seam, robot: FakeRobot) -> tuple[Housekeeping, Alarms, list
         robot=robot,
         status=seam.status,
         history=seam.store,
-        monitor=alarms,  # type: ignore[arg-type]  # the two calls it makes
+        monitor=alarms,
         wake=lambda: wakes.append(1),
         **seam.common(),
     )
