@@ -9,6 +9,7 @@ from typing import Any
 from rich.console import Group
 from rich.text import Span, Text
 from textual.events import Resize
+from textual.reactive import var
 from textual.widgets import Static
 
 from console.maprender import STATE_STYLES, render_map
@@ -159,6 +160,10 @@ class FieldMapPanel(Static):
     FieldMapPanel { width: 1fr; height: 1fr; }
     """
 
+    grid: var[Text] = var(Text, init=False)
+    """The grid the panel shows now (rows of characters, see console.maprender); it can be
+    watched (`DOMNode.watch`) to see every grid the panel draws."""
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._fmap: FieldMap | None = None
@@ -166,8 +171,6 @@ class FieldMapPanel(Static):
         self._last_key: Any = None
         self._layout: tuple[Any, MapLayout] | None = None
         self._state: ConsoleState | None = None
-        self.grid = Text()
-        """The grid the panel shows now (rows of characters, see console.maprender)."""
         self.legend = Text()
         self.cell_chars = 1
         """Characters per grid block across (2 when drawn wide for square cells)."""
@@ -213,7 +216,8 @@ class FieldMapPanel(Static):
 
     def _set(self, grid: Text, legend: Text, cell_chars: int, key: Any) -> None:
         self._last_key = key
-        self.grid, self.legend, self.cell_chars = grid, legend, cell_chars
+        # The grid last: a watcher of it sees the rest already set.
+        self.cell_chars, self.legend, self.grid = cell_chars, legend, grid
         self.update(Group(grid, legend))
 
     def on_resize(self, event: Resize) -> None:

@@ -13,6 +13,7 @@ import time
 from collections.abc import AsyncIterator
 from typing import Any
 
+from screen import screen_lines
 from textual import events
 
 from console.app import ConsoleOptions, FieldwatchApp
@@ -153,13 +154,13 @@ class TimedApp(FieldwatchApp):
 async def press_and_wait(app: TimedApp, log: EventLog, key: str) -> tuple[float, float]:
     """(handled, shown) seconds after a key press: its log line written, then a frame drawn.
 
-    The key goes in the way the pilot sends it (the driver's message), but without the
-    pilot's wait-for-idle, which under load waits for a quiet moment that never comes.
+    The key goes in as the terminal driver sends it (a Key event posted to the app), but
+    without the pilot's wait-for-idle, which under load waits for a quiet moment that never
+    comes.
     """
     before = len(log.lines_shown)
     t0 = time.perf_counter()
-    assert app._driver is not None
-    app._driver.send_message(events.Key(key, key))
+    app.post_message(events.Key(key, key))
     while len(log.lines_shown) == before:
         await asyncio.sleep(0.001)
     handled = time.perf_counter()
@@ -185,14 +186,14 @@ async def measure(flowing: bool) -> dict[str, float]:
             handled.append(h)
             latencies.append(shown)
             assert f"inspection of S{k + 1} requested" in log.lines_shown[-1]
-            app._driver.send_message(events.Key("down", None))  # type: ignore[union-attr]
+            app.post_message(events.Key("down", None))
             await asyncio.sleep(0.2)  # presses spaced like a person's
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         events_sent = client.sent - sent0
         # What the operator sees: the last request is on the rendered screen.
-        strips = app.screen._compositor.render_strips()
-        assert any(f"inspection of S{PRESSES} requested" in s.text for s in strips), "\n".join(
-            s.text for s in strips
+        lines = screen_lines(app)
+        assert any(f"inspection of S{PRESSES} requested" in line for line in lines), "\n".join(
+            lines
         )
         stop.set()
         if feeder:

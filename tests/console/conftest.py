@@ -237,15 +237,6 @@ def fake_engine() -> FakeEngine:
     return FakeEngine()
 
 
-def screen_lines(app: Any) -> list[str]:
-    """The characters on the app's screen now, one string per terminal row."""
-    return [strip.text for strip in app.screen._compositor.render_strips()]
-
-
-def screen_text(app: Any) -> str:
-    return "\n".join(screen_lines(app))
-
-
 # -- seams below a real engine: a robot, a camera and a sensor feed in virtual time -------
 
 

@@ -48,15 +48,6 @@ def is_motion(event: TwinEvent, protocol: str) -> bool:
     return parts[1] in ("F", "B", "L", "R")
 
 
-def wait_for(cond: Callable[[], object], timeout_s: float, what: str) -> None:
-    """Poll `cond` until true; fail naming `what` after `timeout_s` of wall time."""
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s:g} s")
-        time.sleep(0.05)
-
-
 def short_dir() -> Iterator[Path]:
     """A short temporary directory (Unix socket paths are limited to about 100 bytes)."""
     d = Path(tempfile.mkdtemp(prefix="fw-hup-"))

@@ -6,18 +6,17 @@ come back on cue; the end-to-end behaviour on the real engine is in test_app_eng
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-
 import pytest
-from conftest import FakeEngine, event, screen_lines, screen_text, snapshot
-from textual.pilot import Pilot
+from conftest import FakeEngine, event, snapshot
+from screen import screen_lines, screen_text
 from textual.widgets import DataTable
+from waiting import until
 
 from console.app import ConsoleOptions, FieldwatchApp
 from console.screens.confirm import ConfirmScreen
 from console.screens.history import HistoryScreen
 from console.widgets.event_log import EventLog
+from console.widgets.field_map import FieldMapPanel
 
 OPTIONS = ConsoleOptions(target="test engine", retry_s=0.05, tick_s=0.02)
 
@@ -25,14 +24,6 @@ OPTIONS = ConsoleOptions(target="test engine", retry_s=0.05, tick_s=0.02)
 def make_app(engine: FakeEngine, **kw: object) -> FieldwatchApp:
     opts = ConsoleOptions(**{**OPTIONS.__dict__, **kw})  # type: ignore[arg-type]
     return FieldwatchApp(engine.client, opts)
-
-
-async def until(pilot: Pilot, cond: Callable[[], object], timeout: float = 10.0) -> None:
-    """Let the app run until `cond()` holds (polling; fails the test after `timeout`)."""
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, "condition not met in time"
-        await pilot.pause(0.02)
 
 
 def greyed(app: FieldwatchApp, key: str) -> bool | None:
@@ -189,7 +180,8 @@ async def test_a_refused_command_is_shown_not_swallowed(fake_engine: FakeEngine)
         await pilot.press("i")
         await until(pilot, lambda: any("refused" in line for line in log_lines(app)))
         assert any("inspect refused: unknown subfield S1" in line for line in log_lines(app))
-        assert any("unknown subfield S1" in str(n.message) for n in app._notifications)
+        # And in a toast, as the operator sees it.
+        await until(pilot, lambda: "inspect: unknown subfield S1" in screen_text(app))
 
 
 async def test_the_command_palette_offers_the_same_actions(fake_engine: FakeEngine) -> None:
@@ -294,7 +286,7 @@ async def test_service_lost_shows_the_banner_and_reconnects(fake_engine: FakeEng
         snap["subfields"][0]["vwc_pct"] = 27.5
         fake_engine.snap = snap
         fake_engine.up = True
-        await until(pilot, lambda: app.connected and "27.5" in screen_text(app), timeout=15)
+        await until(pilot, lambda: app.connected and "27.5" in screen_text(app), timeout_s=15)
         assert "service unavailable" not in screen_lines(app)[0]
         assert fake_engine.connects == 2
 
@@ -351,9 +343,7 @@ async def test_a_burst_of_readings_is_coalesced_and_the_last_value_shown(
 async def test_in_16_colours_the_terminal_palette_is_used_and_states_read_as_words(
     fake_engine: FakeEngine, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import io
-
-    from rich.console import Console
+    from rich.color import ColorType
     from textual import constants
 
     monkeypatch.setattr(constants, "COLOR_SYSTEM", "standard")
@@ -364,26 +354,24 @@ async def test_in_16_colours_the_terminal_palette_is_used_and_states_read_as_wor
         fake_engine.emit(event("alarm", 5, subfield="S1", state="dry", vwc_pct=15.0))
         await until(pilot, lambda: "dry" in screen_text(app))
         assert app.theme == "ansi-dark"
-        # What the terminal gets: only the 16 standard colours (no 256-colour or RGB codes).
-        out = Console(
-            width=80,
-            file=io.StringIO(),
-            force_terminal=True,
-            color_system="standard",
-            record=True,
-        )
-        update = app.screen._compositor.render_update(full=True)
-        # Rich keeps a style's codes on the (shared, cached) style object, made for the first
-        # console that printed it in this process: another test's app, or a screenshot's
-        # truecolor console. Dropped here, so this sees what a 16-colour terminal is sent.
-        for line in update.strips:
-            for strip in line:
-                for segment in strip:
-                    if segment.style is not None:
-                        segment.style._ansi = None
-        out.print(update)
-        ansi = out.export_text(styles=True)
-        assert "38;5;" not in ansi and "38;2;" not in ansi and "48;5;" not in ansi
+        # Every cell is drawn in the terminal's own palette (its 16 colours or its default),
+        # not in 256-colour or RGB values that a 16-colour terminal could only approximate;
+        # all but the map's grid, whose colours are console.maprender's own named ones.
+        width, height = app.size
+        palette = (ColorType.DEFAULT, ColorType.STANDARD)
+        styles = {
+            (x, y): app.screen.get_style_at(x, y)
+            for y in range(height)
+            for x in range(width)
+            if not isinstance(app.screen.get_widget_at(x, y)[0], FieldMapPanel)
+        }
+        foreign = {
+            (x, y, color.name)
+            for (x, y), style in styles.items()
+            for color in (style.color, style.bgcolor)
+            if color is not None and color.type not in palette
+        }
+        assert not foreign, sorted(foreign)[:10]
         text = screen_text(app)
         assert "S1" in text and "dry" in text and "stale" in text
 
@@ -425,7 +413,7 @@ async def test_clock_and_ages_keep_moving_while_the_engine_is_quiet(
         await until(pilot, lambda: app.connected and "10:00:00" in screen_lines(app)[0])
         assert " 3s " in app.query_one("#sensors").row_text("S1")
         # No message for a while: the engine's clock (1x so far) and the age run on.
-        await until(pilot, lambda: "10:00:02" in screen_lines(app)[0], timeout=10)
+        await until(pilot, lambda: "10:00:02" in screen_lines(app)[0], timeout_s=10)
         age = app.query_one("#sensors").row_text("S1").split()[4]
         assert age in ("5s", "6s"), age
         # Once lost, nothing is extrapolated: the last engine time stays.

@@ -5,12 +5,10 @@ On the real in-process engine in virtual time, on the small test field of test_a
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-
 from conftest import PushFeed, SoilCamera, StepRobot, small_map
-from test_app_terminal import screen_rows
+from screen import screen_lines, screen_text
 from textual.pilot import Pilot
+from waiting import until
 
 from console.app import ConsoleOptions, FieldwatchApp
 from console.engine_client import InProcessClient
@@ -54,19 +52,7 @@ class Rig:
         return self.app.query_one(EventLog).lines_shown
 
     def footer(self) -> str:
-        return screen_rows(self.app)[-1]
-
-
-async def until(
-    pilot: Pilot,
-    cond: Callable[[], object],
-    timeout: float = 20.0,
-    seen: Callable[[], object] = lambda: "",
-) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, f"condition not met in time {seen()}"
-        await pilot.pause(0.02)
+        return screen_lines(self.app)[-1]
 
 
 def key_state(app: FieldwatchApp, key: str) -> str | None:
@@ -104,7 +90,7 @@ async def test_b_asks_then_sends_the_robot_back_to_the_dock() -> None:
         # `b` asks first; `n` sends nothing.
         await pilot.press("b")
         await until(pilot, lambda: isinstance(app.screen, ConfirmScreen))
-        assert "Send the robot back to the dock?" in "\n".join(screen_rows(app))
+        assert "Send the robot back to the dock?" in screen_text(app)
         await pilot.press("n")
         await until(pilot, lambda: not isinstance(app.screen, ConfirmScreen))
         await rig.clock.run_for(2.0)
@@ -154,7 +140,7 @@ async def test_the_footer_under_a_dialog_lists_the_dialogs_keys() -> None:
         await until(pilot, lambda: rig.engine.robot_state != "idle")
         await pilot.press("a")
         await until(pilot, lambda: isinstance(app.screen, ConfirmScreen))
-        assert "Abort mission #1 (S2)?" in "\n".join(screen_rows(app))
+        assert "Abort mission #1 (S2)?" in screen_text(app)
         await until(pilot, lambda: "y Yes" in rig.footer(), 10, lambda: rig.footer())
         footer = rig.footer()
         for keys in ("y Yes", "n/esc No", "SPC E-STOP"):

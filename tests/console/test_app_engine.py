@@ -8,13 +8,11 @@ map the test wrote and an independent breadth-first search, not against the engi
 
 from __future__ import annotations
 
-import time
 from collections import deque
-from collections.abc import Callable
 
-from conftest import PushFeed, SoilCamera, StepRobot, bfs_path, pin_volts, screen_text, small_map
-from test_app_terminal import screen_rows
-from textual.pilot import Pilot
+from conftest import PushFeed, SoilCamera, StepRobot, bfs_path, pin_volts, small_map
+from screen import screen_lines, screen_text
+from waiting import until
 
 from console.app import ConsoleOptions, FieldwatchApp
 from console.engine_client import InProcessClient
@@ -74,13 +72,6 @@ class Rig:
 
     def robot_text(self) -> str:
         return str(self.app.query_one(RobotPanel).render())
-
-
-async def until(pilot: Pilot, cond: Callable[[], object], timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, "condition not met in time"
-        await pilot.pause(0.02)
 
 
 def marked(grid: list[str], chars: str) -> set[tuple[int, int]]:
@@ -238,8 +229,8 @@ async def test_a_named_subfield_shows_its_name_beside_its_id() -> None:
         await until(pilot, lambda: app.connected)
         rig.read("S1", 31.0)
         await rig.clock.run_for(1.0)
-        await until(pilot, lambda: "31.0" in "\n".join(screen_rows(app)))
-        lines = screen_rows(app)
+        await until(pilot, lambda: "31.0" in screen_text(app))
+        lines = screen_lines(app)
         header = next(line for line in lines if "Subfield" in line)
         s1 = next(line for line in lines if "S1 north bed" in line)
         # A name longer than the room is cut, marked with …; the columns stay aligned.
@@ -250,8 +241,8 @@ async def test_a_named_subfield_shows_its_name_beside_its_id() -> None:
         # With more room, the whole name.
         await pilot.resize_terminal(120, 30)
         whole = "S2 the long south terrace by the pond"
-        await until(pilot, lambda: whole in "\n".join(screen_rows(app)))
-        lines = screen_rows(app)
+        await until(pilot, lambda: whole in screen_text(app))
+        lines = screen_lines(app)
         header = next(line for line in lines if "Subfield" in line)
         s1 = next(line for line in lines if "S1 north bed" in line)
         assert s1.index(" ok ") == header.index(" State ")
@@ -276,4 +267,4 @@ async def test_ages_follow_the_engine_clock_however_messages_are_batched() -> No
         await until(pilot, lambda: "auto on" in rig.robot_text())
         await pilot.pause(0.1)
         assert rig.row("S1").split()[4] == "5s"
-        assert "5s" in next(r for r in screen_rows(app) if "S1 " in r)
+        assert "5s" in next(r for r in screen_lines(app) if "S1 " in r)

@@ -6,15 +6,12 @@ operator would use it: the keyboard only, and checks on what the widgets show.
 
 from __future__ import annotations
 
-import asyncio
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from conftest import screen_lines, screen_text
 from rich.text import Text
-from textual.pilot import Pilot
+from screen import screen_lines, screen_text
+from waiting import eventually, until
 
 from console.app import ConsoleOptions, FieldwatchApp
 from console.compose import System, build_simulated
@@ -48,26 +45,17 @@ def record_map(app: FieldwatchApp) -> list[list[str]]:
     """
     panel = app.query_one(FieldMapPanel)
     frames: list[list[str]] = []
-    draw = panel._set
 
-    def recording(grid: Text, legend: Text, cell_chars: int, key: object) -> None:
-        draw(grid, legend, cell_chars, key)
-        frames.append([line[::cell_chars] for line in grid.plain.split("\n")])
+    def recording(grid: Text) -> None:
+        frames.append([line[:: panel.cell_chars] for line in grid.plain.split("\n")])
 
-    panel._set = recording  # type: ignore[method-assign]
+    panel.watch(panel, "grid", recording, init=False)
     return frames
 
 
 def robot_cell(frame: list[str]) -> tuple[int, int] | None:
     cells = [(r, c) for r, line in enumerate(frame) for c, ch in enumerate(line) if ch in ARROWS]
     return cells[0] if len(cells) == 1 else None
-
-
-async def until(pilot: Pilot, cond: Callable[[], object], timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, "condition not met in time"
-        await pilot.pause(0.05)
 
 
 def row(app: FieldwatchApp, sid: str) -> str:
@@ -115,9 +103,14 @@ async def test_in_process_inspection_on_the_simulated_field() -> None:
         start = robot_at(app)
         assert start is not None
         frames = record_map(app)
-        keys = list(app.query_one(SensorsTable)._keys)
-        await pilot.press(*["down"] * keys.index(sid), "i")
-        await until(pilot, lambda: "confirmed" in row(app, sid), timeout=90)
+        table = app.query_one(SensorsTable)
+        for _ in range(table.row_count):  # down the table to the dry subfield's row
+            if table.selected == sid:
+                break
+            await pilot.press("down")
+        assert table.selected == sid
+        await pilot.press("i")
+        await until(pilot, lambda: "confirmed" in row(app, sid), timeout_s=90)
         # The map showed the planned path, and the robot leaving the dock on it.
         with_path = [f for f in frames if any("*" in line for line in f)]
         assert with_path
@@ -138,8 +131,8 @@ async def test_in_process_inspection_on_the_simulated_field() -> None:
         await until(pilot, lambda: isinstance(app.screen, HistoryScreen) and app.screen.results)
         assert sid in screen_text(app) and "confirmed" in screen_text(app)
         await pilot.press("escape", "q")
-    # Quitting the in-process console stopped its engine.
-    assert not system.engine._started
+    # Quitting the in-process console closed its system, engine and all.
+    assert system.closed
 
 
 @pytest.fixture
@@ -174,7 +167,7 @@ async def test_attached_console_survives_the_service_restarting(sock: Path) -> N
             await until(
                 pilot,
                 lambda: app.connected and "service unavailable" not in screen_lines(app)[0],
-                timeout=30,
+                timeout_s=30,
             )
             await until(pilot, lambda: " ok " in row(app, "S1"))
             # Commands reach the new engine: auto-dispatch (off here) on, shown in the panel.
@@ -187,17 +180,20 @@ async def test_attached_console_survives_the_service_restarting(sock: Path) -> N
             await until(pilot, lambda: system.engine.robot_state in MOVING)
             assert system.engine.snapshot_message()["missions"][-1]["state"] == "running"
             await pilot.press("q")
-        assert system.engine._started and service.clients == 0
+        assert not system.closed and service.clients == 0
+
         # The mission the console started runs to its end, unaffected by the console leaving.
-        deadline = time.monotonic() + 60
-        while True:
-            missions = system.engine.snapshot_message()["missions"]
-            states = [m["state"] for m in missions]
-            if states and states[-1] not in ("queued", "running"):
-                break
-            assert time.monotonic() < deadline, states
-            await asyncio.sleep(0.1)
-        assert states[-1] == "done", missions
+        def missions() -> list[dict[str, object]]:
+            return system.engine.snapshot_message()["missions"]
+
+        await eventually(
+            lambda: missions() and missions()[-1]["state"] not in ("queued", "running"),
+            60.0,
+            "the mission ended",
+            seen=missions,
+            step_s=0.1,
+        )
+        assert missions()[-1]["state"] == "done", missions()
     finally:
         await service.stop()
         await system.close()
@@ -218,7 +214,7 @@ async def test_estop_from_the_keyboard_stops_the_robot_twin() -> None:
         await until(pilot, lambda: world.firebird.moving is not None)
         await pilot.press("space")
         await until(pilot, lambda: "E-STOPPED" in robot_text(app))
-        await until(pilot, lambda: world.firebird.moving is None, timeout=5)
+        await until(pilot, lambda: world.firebird.moving is None, timeout_s=5)
         stopped_at = world.firebird.true_pose
         # The twin runs on wall-clock time (x8): a second of it is 8 s of robot time.
         await pilot.pause(1.0)

@@ -13,13 +13,14 @@ import difflib
 import itertools
 import re
 import time
-from collections.abc import Callable, Iterable
-from html import unescape
+from collections.abc import Iterable
 
 import pytest
 from conftest import FakeEngine, event
+from screen import screen_lines, screen_text
 from textual.pilot import Pilot
 from textual.widget import Widget
+from waiting import until
 
 from console.app import ConsoleOptions, FieldwatchApp
 from console.engine_client import InProcessClient
@@ -28,28 +29,11 @@ from console.widgets.event_log import EventLog, log_text
 from console.widgets.robot import RobotPanel
 
 Size = tuple[int, int]
-CHAR_W = 12.2
-"""Rich's SVG export: 20 px characters at an aspect ratio of 0.61."""
-_TEXT = re.compile(
-    r'<text [^>]*?x="([\d.]+)"[^>]*?clip-path="url\(#[^)]*-line-(\d+)\)">(.*?)</text>', re.S
-)
-
-
-def screen_rows(app: FieldwatchApp) -> list[str]:
-    """The characters on the terminal now, one string per row (from the SVG screenshot)."""
-    width, height = app.size
-    rows = [[" "] * width for _ in range(height)]
-    for m in _TEXT.finditer(app.export_screenshot()):
-        x, y = round(float(m[1]) / CHAR_W), int(m[2])
-        for i, ch in enumerate(unescape(m[3]).replace("\xa0", " ")):
-            if y < height and x + i < width:
-                rows[y][x + i] = ch
-    return ["".join(r) for r in rows]
 
 
 def panel_rows(app: FieldwatchApp, widget: Widget, rows: list[str] | None = None) -> list[str]:
     """What `widget` shows inside its border, as drawn."""
-    rows = rows if rows is not None else screen_rows(app)
+    rows = rows if rows is not None else screen_lines(app)
     r = widget.content_region
     return [line[r.x : r.right] for line in rows[r.y : r.bottom]]
 
@@ -72,13 +56,6 @@ def split_units(lines: Iterable[str]) -> list[tuple[str, str]]:
     ]
 
 
-async def until(pilot: Pilot, cond: Callable[[], object], timeout: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, "condition not met in time"
-        await pilot.pause(0.02)
-
-
 async def settle(pilot: Pilot, app: FieldwatchApp, timeout: float = 30.0) -> list[str]:
     """Let the console apply and draw all it was sent (virtual time stands still meanwhile):
     the screen no longer changes over three looks in a row."""
@@ -87,7 +64,7 @@ async def settle(pilot: Pilot, app: FieldwatchApp, timeout: float = 30.0) -> lis
     while same < 3:
         assert time.monotonic() < deadline, "the screen never settled"
         await pilot.pause(0.05)
-        rows = screen_rows(app)
+        rows = screen_lines(app)
         same = same + 1 if rows == last else 0
         last = rows
     assert last is not None
@@ -116,7 +93,7 @@ class Drawn:
 
     def __init__(self, app: FieldwatchApp) -> None:
         self.size = (app.size.width, app.size.height)
-        self.rows = screen_rows(app)
+        self.rows = screen_lines(app)
         self.dashboard = app.screen is app.query_one(RobotPanel).screen
         self.robot = panel_rows(app, app.query_one(RobotPanel), self.rows)
         self.events = panel_rows(app, app.query_one(EventLog), self.rows)
@@ -278,7 +255,7 @@ async def test_no_number_is_wrapped_apart_from_its_unit_at_the_edge(
                 sensor_vwc_pct=15.6,
             )
         )
-        await until(pilot, lambda: "S2 inspected" in "\n".join(screen_rows(app)))
+        await until(pilot, lambda: "S2 inspected" in screen_text(app))
         rows = await settle(pilot, app)
         robot = panel_rows(app, app.query_one(RobotPanel), rows)
         events = panel_rows(app, app.query_one(EventLog), rows)

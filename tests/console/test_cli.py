@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -24,22 +26,35 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+def readme_commands() -> list[str]:
+    r"""The subcommands in the README's command table (`| \`fieldwatch NAME ...\` | ... |`)."""
+    lines = (REPO / "README.md").read_text(encoding="utf-8").splitlines()
+    start = lines.index("| command | what it does |")
+    names = []
+    for line in itertools.takewhile(lambda ln: ln.startswith("|"), lines[start + 2 :]):
+        first_cell = line.split(" | ")[0]
+        names += re.findall(r"`fieldwatch (\w+)", first_cell)
+    return names
+
+
+def help_commands(text: str) -> list[str]:
+    """The subcommands `fieldwatch --help` lists: the names indented under its COMMAND."""
+    lines = text.splitlines()
+    block = lines[lines.index("positional arguments:") + 2 :]
+    body = itertools.takewhile(lambda ln: ln.startswith("    ") or not ln.strip(), block)
+    return [m[1] for ln in body if (m := re.match(r"^    (\w+)", ln))]
+
+
 def test_help_lists_every_command_of_the_contract() -> None:
     out = run_cli("--help")
     assert out.returncode == 0
-    for name in (
-        "console",
-        "serve",
-        "map",
-        "plan",
-        "moisture",
-        "calibrate",
-        "sensors",
-        "robot",
-        "ports",
-        "export",
-    ):
-        assert name in out.stdout
+    listed, documented = help_commands(out.stdout), readme_commands()
+    assert listed and documented, (listed, documented)  # both were found and read
+    # Each name once in each, and the same names both ways: nothing undocumented, nothing
+    # documented that the program does not have.
+    assert sorted(set(listed)) == sorted(listed) and sorted(set(documented)) == sorted(documented)
+    assert set(listed) - set(documented) == set(), "in --help, not in the README's table"
+    assert set(documented) - set(listed) == set(), "in the README's table, not in --help"
 
 
 def test_unknown_option_is_one_line_and_status_2() -> None:

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -30,27 +32,42 @@ def _paper_curve(g: float) -> float:
     return 0.0544 * g * g - 14.984 * g + 996.78
 
 
+SHIPPED_TOLERANCE_PCT = 5.0
+"""How far the shipped (paper's) profile may read from the generator's truth at steady
+light: docs/moisture.md gives its worst frame on generated soil as 4.6 % VWC."""
+
+
+@dataclass(frozen=True)
+class Photo:
+    vwc_pct: float | None
+    """The moisture the generator drew (None: no soil reading is to be had from it)."""
+    path: Path
+    soil_fraction: float
+    """The generator's truth: the part of the frame that shows lit soil."""
+
+
 @pytest.fixture(scope="module")
-def photos(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[float | None, Path]]:
+def photos(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Photo]:
     folder = tmp_path_factory.mktemp("photos")
     scenes = {
-        "wet": (40.0, render_soil(40.0, clutter=0.2, shadows=0.1, seed=1).frame),
-        "mid": (25.0, render_soil(25.0, clutter=0.1, seed=2).frame),
-        "dry": (2.0, render_soil(2.0, seed=3).frame),
-        "weeds": (None, render_soil(25.0, clutter=0.8, seed=4).frame),
-        "black": (None, np.zeros((480, 640, 3), np.uint8)),
+        "wet": (40.0, render_soil(40.0, clutter=0.2, shadows=0.1, seed=1)),
+        "mid": (25.0, render_soil(25.0, clutter=0.1, seed=2)),
+        "dry": (2.0, render_soil(2.0, seed=3)),
+        "weeds": (None, render_soil(25.0, clutter=0.8, seed=4)),
+        "black": (None, None),
     }
     out = {}
-    for name, (vwc, frame) in scenes.items():
+    for name, (vwc, soil) in scenes.items():
         path = folder / f"{name}.png"
+        frame = soil.frame if soil is not None else np.zeros((480, 640, 3), np.uint8)
         assert cv2.imwrite(str(path), frame)
-        out[name] = (vwc, path)
+        out[name] = Photo(vwc, path, float(soil.soil_mask.mean()) if soil is not None else 0.0)
     return out
 
 
 def test_json_frames_and_combined(photos: dict) -> None:
     names = ["wet", "mid", "dry", "weeds", "black"]
-    out = run_cli("moisture", *[str(photos[n][1]) for n in names], "--json")
+    out = run_cli("moisture", *[str(photos[n].path) for n in names], "--json")
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
     frames = {Path(f["image"]).stem: f for f in doc["frames"]}
@@ -61,7 +78,7 @@ def test_json_frames_and_combined(photos: dict) -> None:
         f = frames[n]
         assert f["in_range"] and f["reason"] is None
         assert f["vwc_pct"] == pytest.approx(_paper_curve(f["mean_gray"]), abs=0.02)
-        assert f["vwc_pct"] == pytest.approx(photos[n][0], abs=5.0)
+        assert f["vwc_pct"] == pytest.approx(photos[n].vwc_pct, abs=SHIPPED_TOLERANCE_PCT)
     dry = frames["dry"]
     assert dry["in_range"] is False and dry["mean_gray"] > 109
     assert dry["vwc_pct"] == pytest.approx(_paper_curve(109.0), abs=0.01)
@@ -75,30 +92,72 @@ def test_json_frames_and_combined(photos: dict) -> None:
     assert c["spread"] == pytest.approx(max(values) - min(values), abs=0.02)
 
 
-def test_text_one_line_per_image_then_combined(photos: dict) -> None:
-    out = run_cli("moisture", str(photos["mid"][1]), str(photos["dry"][1]), str(photos["black"][1]))
+FRAME_LINE = re.compile(
+    r"^(?P<image>.+?): VWC +(?P<vwc>[\d.]+) % +grey +(?P<grey>[\d.]+) +soil +(?P<soil>\d+)%"
+    r"(?P<rest>.*)$"
+)
+COMBINED_LINE = re.compile(
+    r"^combined: VWC (?P<mean>[\d.]+) % \(min (?P<min>[\d.]+), max (?P<max>[\d.]+),"
+    r" spread (?P<spread>[\d.]+)\) from (?P<used>\d+) of (?P<total>\d+) frame\(s\)"
+    r"(?:, (?P<clamped>\d+) clamped)?$"
+)
+
+
+def test_text_one_line_per_image_then_combined(photos: dict[str, Photo]) -> None:
+    names = ["mid", "dry", "black", "wet"]
+    out = run_cli("moisture", *[str(photos[n].path) for n in names])
     assert out.returncode == 0, out.stderr
     lines = out.stdout.strip().splitlines()
-    assert len(lines) == 4
-    assert lines[0].startswith(str(photos["mid"][1])) and "VWC" in lines[0] and "grey" in lines[0]
-    assert "OUT OF RANGE" in lines[1]
-    assert "no estimate" in lines[2] and "blank" in lines[2]
-    assert lines[3].startswith("combined:") and "from 2 of 3" in lines[3]
+    assert len(lines) == len(names) + 1, lines
+    frames = {}
+    for name, line in zip(names, lines, strict=False):
+        if name == "black":
+            assert line.startswith(f"{photos[name].path}: no estimate: blank frame"), line
+            continue
+        m = FRAME_LINE.match(line)
+        assert m and m["image"] == str(photos[name].path), line
+        vwc, grey, soil = float(m["vwc"]), float(m["grey"]), int(m["soil"])
+        frames[name] = vwc
+        # The figure is the paper's curve at the grey shown (both as printed, rounded)...
+        assert vwc == pytest.approx(_paper_curve(min(grey, 109.0)), abs=0.06), line
+        # ...the mask found most of the soil the generator drew, and little else
+        # (docs/moisture.md: more than 85 % of it, more than 99.8 % precise)...
+        truth = photos[name].soil_fraction
+        assert 0.85 * truth * 100 - 1 <= soil <= truth * 100 / 0.998 + 1, (line, truth)
+        # ...and it reads the generator's moisture within the shipped profile's tolerance,
+        # except beyond the calibrated greys, where it says so and gives the clamped value.
+        if grey <= 109.0:
+            assert vwc == pytest.approx(photos[name].vwc_pct, abs=SHIPPED_TOLERANCE_PCT), line
+            assert "OUT OF RANGE" not in m["rest"], line
+        else:
+            assert "OUT OF RANGE" in m["rest"] and "clamped to 109" in m["rest"], line
+            assert photos[name].vwc_pct <= vwc, line  # drier than the range: at most this
+    assert list(frames) == ["mid", "dry", "wet"]
+    assert "OUT OF RANGE" in lines[1]  # the dry photo is beyond the calibrated greys
+    # The combined line: the per-image figures' mean, least, most and spread.
+    c = COMBINED_LINE.match(lines[-1])
+    assert c, lines[-1]
+    values = list(frames.values())
+    assert float(c["mean"]) == pytest.approx(sum(values) / len(values), abs=0.1)
+    assert float(c["min"]) == pytest.approx(min(values), abs=0.06)
+    assert float(c["max"]) == pytest.approx(max(values), abs=0.06)
+    assert float(c["spread"]) == pytest.approx(max(values) - min(values), abs=0.11)
+    assert (int(c["used"]), int(c["total"]), int(c["clamped"] or 0)) == (3, 4, 1)
 
 
 def test_nothing_usable_is_status_1(photos: dict) -> None:
-    out = run_cli("moisture", str(photos["black"][1]), "--json")
+    out = run_cli("moisture", str(photos["black"].path), "--json")
     assert out.returncode == 1
     assert json.loads(out.stdout)["combined"] is None
 
 
 def test_camera_source_goes_through_the_camera_driver(photos: dict) -> None:
     # hardware.camera treats an image path as a camera that always shows that image.
-    out = run_cli("moisture", "--camera", str(photos["mid"][1]), "--json")
+    out = run_cli("moisture", "--camera", str(photos["mid"].path), "--json")
     assert out.returncode == 0, out.stderr
     frames = json.loads(out.stdout)["frames"]
-    assert frames[0]["image"] == f"camera:{photos['mid'][1]}"
-    direct = json.loads(run_cli("moisture", str(photos["mid"][1]), "--json").stdout)["frames"]
+    assert frames[0]["image"] == f"camera:{photos['mid'].path}"
+    direct = json.loads(run_cli("moisture", str(photos["mid"].path), "--json").stdout)["frames"]
     assert frames[0]["mean_gray"] == direct[0]["mean_gray"]
 
 
@@ -114,7 +173,7 @@ def _one_line_error(out: subprocess.CompletedProcess[str], *needles: str) -> Non
 def test_unreadable_image_stops_before_any_output(photos: dict, tmp_path: Path) -> None:
     junk = tmp_path / "junk.png"
     junk.write_bytes(b"not a png at all")
-    out = run_cli("moisture", str(photos["mid"][1]), str(junk))
+    out = run_cli("moisture", str(photos["mid"].path), str(junk))
     _one_line_error(out, "junk.png", "not a readable image")
     assert out.stdout == ""
     _one_line_error(run_cli("moisture", str(tmp_path / "missing.png")), "no such image")
@@ -124,7 +183,7 @@ def test_invalid_profile_names_the_key(photos: dict, tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('soil = "x"\ncoefficients = [1.0, 2.0]\ngray_range = [110, 100]\n', "utf-8")
     _one_line_error(
-        run_cli("moisture", str(photos["mid"][1]), "--calibration", str(bad)), "gray_range"
+        run_cli("moisture", str(photos["mid"].path), "--calibration", str(bad)), "gray_range"
     )
 
 
@@ -158,7 +217,7 @@ def test_a_camera_index_with_no_device_is_one_line_and_status_2() -> None:
 def test_timeout_is_checked_as_the_configs_camera_timeout_is(
     photos: dict, timeout: str, expected: str
 ) -> None:
-    out = run_cli("moisture", str(photos["mid"][1]), "--timeout", timeout)
+    out = run_cli("moisture", str(photos["mid"].path), "--timeout", timeout)
     # The words `[camera] timeout_s = -1` gets in a config file.
     _one_line_error(out, "argument --timeout: ", timeout, f" is not valid, expected {expected} (")
     assert out.stdout == ""

@@ -6,10 +6,10 @@ import json
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from waiting import wait_for
 
 from console.cli import main
 from core.grid import Pose
@@ -103,10 +103,7 @@ def test_no_echo_during_a_move_is_exit_1_and_the_robot_is_stopped(twin, capsys):
     err = capsys.readouterr().err
     assert "did not" in err and "stop sent" in err
     # The final stop is on the wire when the command exits; the twin acts on it at once.
-    deadline = time.monotonic() + 2.0
-    while twin.moving is not None and time.monotonic() < deadline:
-        time.sleep(0.005)
-    assert twin.moving is None
+    wait_for(lambda: twin.moving is None, 2.0, "the robot standing still")
     received = [e.what for e in twin.events() if e.what.startswith("rx ")]
     assert received[-1] in ("rx 5", "rx S")
 

@@ -4,13 +4,15 @@ stop first and last, a real SQLite file, the aerial localiser and the radio repo
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import sqlite3
 from pathlib import Path
-from typing import Any
 
 import cv2
+import numpy as np
 import pytest
+from waiting import eventually, first, until
 
 from console.compose import build_from_config, build_simulated, locate_robot
 from console.engine_client import InProcessClient
@@ -39,14 +41,6 @@ def _stopped_last(world: SimWorld) -> bool:
     return not any(x.split()[1] in ("F", "B", "L", "R") for x in after)
 
 
-async def _until(client: InProcessClient, pred: Any) -> dict[str, Any]:
-    async with asyncio.timeout(WAIT_S):
-        async for ev in client.events():
-            if pred(ev):
-                return ev
-    raise AssertionError("events ended")
-
-
 async def test_simulated_system_stops_the_robot_first_and_last(tmp_path: Path) -> None:
     system = build_simulated(20.0, tmp_path)
     world = system.world
@@ -59,7 +53,7 @@ async def test_simulated_system_stops_the_robot_first_and_last(tmp_path: Path) -
         client = InProcessClient(system.engine)
         snap = await client.connect()
         assert snap["links"]["robot"] == "up"
-        reading = await _until(client, lambda e: e["kind"] == "reading")
+        reading = await first(client.events(), lambda e: e["kind"] == "reading")
         assert reading["node"] in {s.node for s in system.config.sensors}
     finally:
         await system.close()
@@ -119,7 +113,7 @@ async def test_config_with_an_image_and_a_missing_robot(tmp_path: Path) -> None:
         snap = await client.connect()
         # The robot is not there: the engine says so and carries on monitoring.
         assert snap["links"]["robot"] == "down"
-        await _until(client, lambda e: e["kind"] == "reading")
+        await first(client.events(), lambda e: e["kind"] == "reading")
         reply = await client.command({"id": 1, "cmd": "reset"})
         assert reply["ok"] is False
     finally:
@@ -138,13 +132,8 @@ async def test_verdict_is_reported_over_the_radio(tmp_path: Path) -> None:
         await client.connect()
         reply = await client.command({"id": 1, "cmd": "inspect", "subfield": "S3", "quick": True})
         assert reply["ok"] is True
-        result = await _until(client, lambda e: e["kind"] == "inspection")
-
-        async def delivered() -> None:
-            while not world.xbee.transmissions:
-                await asyncio.sleep(0.02)
-
-        await asyncio.wait_for(delivered(), WAIT_S)
+        result = await first(client.events(), lambda e: e["kind"] == "inspection")
+        await eventually(lambda: world.xbee.transmissions, WAIT_S, "the report sent by radio")
     finally:
         await system.close()
     dest, payload = world.xbee.transmissions[0]
@@ -160,17 +149,25 @@ def test_locate_robot_from_an_aerial_photo() -> None:
     try:
         corners = world.field_map.corners_px
         assert corners is not None
+        params = world.config.field.params
+        # The world's field as its aerial camera draws it, with the robot placed by hand.
+        scene = paper_scene(
+            field_mm=params.field_mm,
+            image_size=world.aerial_size,
+            seed=world.seed,
+            vertex_inset_mm=0.0,
+        )
+
+        def photo(pose: Pose) -> np.ndarray:
+            return render_aerial(dataclasses.replace(scene, robot=pose))[0]
+
         for pose in (Pose(1000.0, 1450.0, 90.0), Pose(1440.0, 560.0, -35.0)):
-            world.firebird._pose = pose  # not running: placed by hand
-            seen = locate_robot(world.aerial_camera.grab(1.0), corners, world.config.field.params)
+            seen = locate_robot(photo(pose), corners, params)
             assert seen is not None
             assert math.hypot(seen.x_mm - pose.x_mm, seen.y_mm - pose.y_mm) < 15.0
             assert abs((seen.heading_deg - pose.heading_deg + 180) % 360 - 180) < 4.0
         # Off the photo's field (a robot carried away): not found, never a made-up pose.
-        world.firebird._pose = Pose(-500.0, -500.0, 0.0)
-        assert (
-            locate_robot(world.aerial_camera.grab(1.0), corners, world.config.field.params) is None
-        )
+        assert locate_robot(photo(Pose(-500.0, -500.0, 0.0)), corners, params) is None
     finally:
         world.stop()
 
@@ -188,18 +185,18 @@ async def test_the_console_runs_on_the_simulated_system(tmp_path: Path) -> None:
         engine=system,
     )
     async with app.run_test() as pilot:
-        async with asyncio.timeout(WAIT_S):
-            while not (
+        await until(
+            pilot,
+            lambda: (
                 app.connected and any(s.vwc_pct is not None for s in app.state.subfields.values())
-            ):
-                await pilot.pause(0.05)
+            ),
+            WAIT_S,
+        )
         assert set(app.state.subfields) == {"S1", "S2", "S3", "S4", "S5"}
         assert app.state.links.get("robot") == "up"
         await pilot.press("q")
         await pilot.pause(0.2)
-    async with asyncio.timeout(WAIT_S):
-        while world.firebird.plugged:
-            await asyncio.sleep(0.05)
+    await eventually(lambda: not world.firebird.plugged, WAIT_S)
     assert _stopped_last(world)  # quitting stopped the robot on the way out
 
 
@@ -245,7 +242,7 @@ divider = 2.0
 
             sender = asyncio.create_task(node_s7())
             try:
-                reading = await _until(client, lambda e: e["kind"] == "reading")
+                reading = await first(client.events(), lambda e: e["kind"] == "reading")
             finally:
                 sender.cancel()
             stats = system.feed.stats if system.feed is not None else None

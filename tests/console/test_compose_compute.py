@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import asyncio
 import threading
 from pathlib import Path
 from typing import Any
 
 import pytest
+from waiting import first
 
 from console.compose import build_from_config, build_simulated
 from console.engine_client import InProcessClient
@@ -38,11 +38,12 @@ async def test_trip_and_legs_are_planned_on_the_planning_thread(
         await client.connect()
         reply = await client.command({"id": 1, "cmd": "inspect", "subfield": "S2", "quick": True})
         assert reply["ok"], reply
-        async with asyncio.timeout(WAIT_S):
-            async for ev in client.events():
-                if ev["kind"] == "mission" and ev["state"] in ("started", "failed"):
-                    assert ev["state"] == "started", ev
-                    break
+        ev = await first(
+            client.events(),
+            lambda ev: ev["kind"] == "mission" and ev["state"] in ("started", "failed"),
+            WAIT_S,
+        )
+        assert ev["state"] == "started", ev
         await client.command({"id": 2, "cmd": "abort"})
     finally:
         await system.close()

@@ -27,8 +27,8 @@ from hangup_helpers import (
     service_pid,
     short_dir,
     start_moving,
-    wait_for,
 )
+from waiting import wait_for
 
 from console.spawn import service_answers
 from hardware.sim.firebird_twin import FirebirdTwin

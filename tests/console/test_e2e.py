@@ -17,6 +17,7 @@ from typing import Any
 
 import cv2
 import pytest
+from waiting import eventually
 
 from console.compose import System, build_simulated
 from console.service import Service
@@ -133,9 +134,7 @@ def driving_forward(e: Event) -> bool:
 
 async def settle(world: SimWorld) -> Pose:
     """The robot's true pose once it has stopped moving."""
-    async with asyncio.timeout(WAIT_S):
-        while world.firebird.moving is not None:
-            await asyncio.sleep(0.01)
+    await eventually(lambda: world.firebird.moving is None, WAIT_S, "the robot standing still")
     return world.firebird.true_pose
 
 

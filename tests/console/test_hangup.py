@@ -24,8 +24,8 @@ from hangup_helpers import (
     make_twin,
     short_dir,
     start_moving,
-    wait_for,
 )
+from waiting import wait_for
 
 from hardware.sim.firebird_twin import FirebirdTwin
 

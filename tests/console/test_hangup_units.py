@@ -16,13 +16,12 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 from hangup_helpers import ROOT, child_env
-from textual.pilot import Pilot
+from waiting import eventually, until
 
 from console import lifecycle
 from console.app import ConsoleOptions, FieldwatchApp
@@ -75,13 +74,6 @@ def watch_teardown(system: System) -> list[str]:
     return order
 
 
-async def until(pilot: Pilot, cond: Callable[[], object], timeout: float = WAIT_S) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, "condition not met in time"
-        await pilot.pause(0.05)
-
-
 def in_process_app(system: System) -> FieldwatchApp:
     return FieldwatchApp(
         lambda: InProcessClient(system.engine),
@@ -128,9 +120,9 @@ async def test_an_exception_in_the_in_process_console_halts_the_robot_before_tea
             await until(pilot, lambda: world.firebird.moving is not None)
             await pilot.press("h")
             await pilot.pause(0.5)
-    async with asyncio.timeout(WAIT_S):
-        while not system.closed or not order or not order[-1].startswith("engine.stop"):
-            await asyncio.sleep(0.05)
+    await eventually(
+        lambda: system.closed and order and order[-1].startswith("engine.stop"), WAIT_S
+    )
     assert order[0] == "halt", order
     assert order[-1] == "engine.stop (stop heard)", order
     assert world.firebird.moving is None
@@ -181,9 +173,7 @@ async def test_an_exception_escaping_serve_halts_the_robot_before_teardown(
         assert system.world is not None
         reply = await system.engine.handle({"id": 1, "cmd": "inspect", "subfield": "S2"})
         assert reply["ok"], reply
-        async with asyncio.timeout(WAIT_S):
-            while system.world.firebird.moving is None:
-                await asyncio.sleep(0.02)
+        await eventually(lambda: system.world.firebird.moving is not None, WAIT_S)
         raise RuntimeError("the service failed mid-mission")
 
     monkeypatch.setattr(console.compose, "build_simulated", build)
@@ -264,9 +254,7 @@ async def test_halt_robot_stops_at_once_and_never_raises() -> None:
         t0 = time.monotonic()
         assert system.halt_robot() is True
         assert time.monotonic() - t0 < 1.5  # it waits 0.5 s at most for its thread
-        async with asyncio.timeout(WAIT_S):
-            while "rx S" not in [e.what for e in world.firebird.events()[n:]]:
-                await asyncio.sleep(0.01)
+        await eventually(lambda: "rx S" in [e.what for e in world.firebird.events()[n:]], WAIT_S)
         world.firebird.unplug()  # the cable is gone: the halt fails, quietly and quickly
         t0 = time.monotonic()
         assert system.halt_robot() is False

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
+from waiting import first
 
 from console.compose import build_simulated
 from console.engine_client import InProcessClient
@@ -17,14 +17,6 @@ from core.planner import plan
 
 pytestmark = pytest.mark.timeout(120)
 WAIT_S = 60.0
-
-
-async def _until(client: InProcessClient, pred: Any) -> dict[str, Any]:
-    async with asyncio.timeout(WAIT_S):
-        async for ev in client.events():
-            if pred(ev):
-                return ev
-    raise AssertionError("events ended")
 
 
 async def test_the_farthest_subfield_is_inspected_round_the_vertices(tmp_path: Path) -> None:
@@ -58,9 +50,9 @@ async def test_the_farthest_subfield_is_inspected_round_the_vertices(tmp_path: P
             {"id": 1, "cmd": "inspect", "subfield": farthest, "quick": True}
         )
         assert reply["ok"] is True, reply
-        result = await _until(client, lambda e: e["kind"] == "inspection")
-        done = await _until(
-            client,
+        result = await first(client.events(), lambda e: e["kind"] == "inspection")
+        done = await first(
+            client.events(),
             lambda e: e["kind"] == "mission" and e.get("state") in ("finished", "aborted"),
         )
     finally:

@@ -10,10 +10,12 @@ import json
 import os
 import socket
 import stat
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from waiting import eventually, first, until
 
 from console.compose import System
 from console.service import Service
@@ -56,22 +58,15 @@ class Raw:
                 out.append(m)
         return out
 
-    async def until(self, pred: Any) -> dict[str, Any]:
+    async def lines(self) -> AsyncIterator[dict[str, Any]]:
         while True:
-            m = await self.line()
-            if pred(m):
-                return m
+            yield await self.line()
+
+    async def until(self, pred: Any) -> dict[str, Any]:
+        return await first(self.lines(), pred, WAIT_S)
 
     def close(self) -> None:
         self.writer.close()
-
-
-async def _eventually(cond: Any, timeout_s: float = WAIT_S) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while not cond():
-        assert loop.time() < end, "condition not met in time"
-        await asyncio.sleep(0.02)
 
 
 # -- the protocol ------------------------------------------------------------------------------
@@ -154,7 +149,7 @@ async def test_two_clients_see_the_same_events_and_only_their_own_replies(
     b = await Raw.open(service.path)
     await a.line()
     await b.line()
-    await _eventually(lambda: service.clients == 2)
+    await eventually(lambda: service.clients == 2)
     await a.send(b'{"id": 7, "cmd": "auto_dispatch", "on": true}\n')
     seen_a = await a.until(lambda m: m.get("kind") == "state" or m.get("type") == "reply")
     rest_a = await a.until(lambda m: m.get("kind") == "state" or m.get("type") == "reply")
@@ -192,7 +187,7 @@ async def test_slow_client_is_dropped_and_nobody_else_notices(
         await asyncio.get_running_loop().sock_connect(slow, str(service.path))
         good = await Raw.open(service.path)
         await good.line()
-        await _eventually(lambda: service.clients == 2)
+        await eventually(lambda: service.clients == 2)
 
         async def consume() -> None:
             while True:
@@ -204,9 +199,9 @@ async def test_slow_client_is_dropped_and_nobody_else_notices(
         n = 4000
         _flood(system, n, 901)
         # The slow one never reads: it is cut off; the good one and the engine carry on.
-        await _eventually(lambda: service.clients == 1)
+        await eventually(lambda: service.clients == 1)
         _flood(system, n, 902)
-        await _eventually(lambda: counts.get(902) == n)
+        await eventually(lambda: counts.get(902) == n)
         assert counts.get(901) == n  # the good client missed nothing meanwhile
         assert any(r.startswith("not reading") for r in service.drops)
         consumer.cancel()
@@ -240,7 +235,7 @@ async def test_clients_that_vanish_mid_line_do_not_disturb(
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.connect(str(service.path))
     s.close()  # connected and gone before the snapshot was read
-    await _eventually(lambda: service.clients == 0)
+    await eventually(lambda: service.clients == 0)
     ok = await Raw.open(service.path)
     await ok.line()
     await ok.send(b'{"id": 2, "cmd": "ping"}\n')
@@ -364,23 +359,17 @@ async def test_console_attached_over_the_socket_comes_back_after_the_service(
     )
     try:
         async with app.run_test() as pilot:
-
-            async def until(cond: Any) -> None:
-                async with asyncio.timeout(WAIT_S):
-                    while not cond():
-                        await pilot.pause(0.05)
-
-            await until(lambda: app.connected)
+            await until(pilot, lambda: app.connected)
             assert set(app.state.subfields) == {"S1", "S2", "S3", "S4", "S5"}
             await service.stop()
-            await until(lambda: not app.connected)
+            await until(pilot, lambda: not app.connected)
             service = Service(system.engine, path)
             await service.start()
-            await until(lambda: app.connected)
+            await until(pilot, lambda: app.connected)
             # Commands go over the new connection.
             before = system.engine.auto_dispatch
             await pilot.press("t")
-            await until(lambda: system.engine.auto_dispatch is not before)
-            await until(lambda: app.state.auto_dispatch is not before)
+            await until(pilot, lambda: system.engine.auto_dispatch is not before)
+            await until(pilot, lambda: app.state.auto_dispatch is not before)
     finally:
         await service.stop()

@@ -6,6 +6,7 @@ import socket
 from pathlib import Path
 
 import pytest
+from waiting import wait_for
 
 from console.cli import main
 
@@ -69,7 +70,6 @@ def test_serve_takes_max_clients_from_the_config(tmp_path: Path) -> None:
     import socket
     import subprocess
     import sys
-    import time
 
     text = (Path(__file__).resolve().parents[2] / "fieldwatch.example.toml").read_text()
     text = re.sub(r'^(port|camera|source) = "[^"]*"', r'\1 = "sim"', text, flags=re.M)
@@ -84,11 +84,8 @@ def test_serve_takes_max_clients_from_the_config(tmp_path: Path) -> None:
     cmd += ["--socket", str(sock), "--data-dir", str(tmp_path / "data")]
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        end = time.monotonic() + 60.0
-        while not sock.exists():
-            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
-            assert time.monotonic() < end, "serve never listened"
-            time.sleep(0.1)
+        wait_for(lambda: sock.exists() or proc.poll() is not None, 60.0, "serve listening")
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
         first = socket.socket(socket.AF_UNIX)
         first.settimeout(30.0)
         first.connect(str(sock))

@@ -26,6 +26,7 @@ from typing import Any
 
 import pytest
 from conftest import PushFeed, StepRobot, small_map
+from waiting import eventually
 
 import console.socket_client as socket_client
 from console.compose import System
@@ -134,13 +135,6 @@ def lines(*cmds: dict[str, Any]) -> bytes:
     return b"".join(json.dumps(c).encode() + b"\n" for c in cmds)
 
 
-async def _eventually(cond: Any, timeout_s: float = WAIT_S) -> None:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < end, "condition not met in time"
-        await asyncio.sleep(0.02)
-
-
 # -- e-stop on arrival ------------------------------------------------------------------------
 
 
@@ -151,7 +145,7 @@ async def test_estop_behind_32_slow_commands_is_answered_at_once(
     c = await Raw.open(svc.path)
     slow_cmds = [{"id": k, "cmd": "refresh_map"} for k in range(1, 33)]
     await c.send(lines(*slow_cmds))
-    await _eventually(lambda: rig.map_calls >= 1)  # the first one waits at the gate
+    await eventually(lambda: rig.map_calls >= 1)  # the first one waits at the gate
     # The 33rd is one too many: refused, with its own id.
     await c.send(lines({"id": 33, "cmd": "refresh_map"}))
     refused = await c.reply(33)
@@ -198,7 +192,7 @@ async def test_estop_then_hang_up_still_stops_the_robot(service: Service, system
         _, w = await asyncio.open_unix_connection(str(service.path), limit=64 << 20)
         w.write(lines({"id": 1, "cmd": "estop"}))
         w.close()  # gone before any reply: the e-stop must still be carried out whole
-        await _eventually(lambda: system.engine.robot_state == "estopped", ESTOP_S)
+        await eventually(lambda: system.engine.robot_state == "estopped", ESTOP_S)
         c = await Raw.open(service.path)
         await c.send(lines({"id": 2, "cmd": "reset"}))
         assert (await c.reply(2))["ok"] is True
@@ -349,7 +343,7 @@ async def test_200_clients_at_once_64_served_the_rest_told(system: System, sock_
             await SocketClient(svc.path).connect()
         # One leaves; the next one in is served.
         served[0][2].close()
-        await _eventually(lambda: svc.clients == 63)
+        await eventually(lambda: svc.clients == 63)
         again = await _connect_and_read(svc.path)
         assert not isinstance(again, BaseException) and again[0]["type"] == "snapshot"
         writers.append(again[2])

@@ -14,6 +14,7 @@ from typing import Any
 
 import pytest
 from test_engine_fixtures import FakeRobot, dock_pose, make_field, sample, specs
+from waiting import eventually
 
 from core.clock import ManualClock
 from core.engine import Engine, EngineSettings, Subscription
@@ -127,15 +128,6 @@ def _drain(sub: Subscription) -> list[dict[str, Any]]:
             return out
 
 
-async def _until(pred: Callable[[], bool], what: str, limit_s: float = 10.0) -> None:
-    """Poll (real time: a worker thread is involved) until `pred()` holds."""
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > limit_s:
-            raise AssertionError(f"not within {limit_s} s: {what}")
-        await asyncio.sleep(0.005)
-
-
 async def _held_batch(rig: Rig, sid: str = "S1", vwc: float = 30.0) -> None:
     """A reading whose commit is now blocked in the store's worker thread."""
     rig.store.hold()
@@ -204,7 +196,7 @@ async def test_store_calls_run_one_at_a_time_off_the_loop_in_the_order_made(rig:
     rig.store.release()
     reply = await asyncio.wait_for(inspect, 10.0)
     assert reply["ok"] is True
-    await _until(lambda: len(rig.store.calls) - start > 5, "the mission's events stored")
+    await eventually(lambda: len(rig.store.calls) - start > 5, 10.0, "the mission's events stored")
     calls = rig.store.calls[start:]
     names = [n for n, _ in calls]
     assert names[:5] == ["add_batch", "add_event", "add_event", "create_mission", "add_event"]

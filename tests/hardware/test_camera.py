@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from waiting import wait_for
 
 from core.errors import DeviceError, InputError
 from hardware.camera import (
@@ -285,15 +286,6 @@ class _MjpegServer:
         self._thread.join(5)
 
 
-def _wait_until(predicate, timeout_s: float = 5.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
-
-
 def test_live_stream_gives_fresh_frames_not_buffered_ones():
     """A real MJPEG-over-HTTP camera read by OpenCV/FFmpeg: each grab is a current frame."""
     server = _MjpegServer()
@@ -304,7 +296,7 @@ def test_live_stream_gives_fresh_frames_not_buffered_ones():
         for _ in range(3):
             # Let the camera run on without anybody grabbing, as between two viewpoints.
             mark = server.sent
-            assert _wait_until(lambda m=mark: server.sent >= m + 15)
+            wait_for(lambda m=mark: server.sent >= m + 15, 5.0)
             asked_at = server.sent
             level = float(np.median(source.grab(5.0)))
             # A buffered read would hand out the frame after the previous grab (~15 old).
@@ -343,7 +335,7 @@ def test_live_source_reopens_after_the_device_goes_away():
     source = VideoSource(0, factory=lambda t: _FlakyCapture(next(plan)), live=True, retry_s=0.05)
     try:
         assert source.grab(2.0).shape == (8, 8, 3)
-        assert _wait_until(lambda: _FlakyCapture.opened >= 3)
+        wait_for(lambda: _FlakyCapture.opened >= 3, 5.0)
         assert float(source.grab(2.0).mean()) == 100.0
     finally:
         source.close()

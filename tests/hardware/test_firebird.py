@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import pytest
+from waiting import wait_for
 
 from core.devices import RobotLink
 from core.errors import DeviceError, InputError
@@ -84,15 +85,6 @@ def rig(
     finally:
         driver.close()
         twin.stop()
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.002)
-    return predicate()
 
 
 def distance(a: Pose, b: Pose) -> float:
@@ -290,7 +282,7 @@ def test_ping_battery_buzz(protocol):
         else:
             assert battery == pytest.approx(11.5, abs=0.01)
         assert driver.buzz(0.2) is True
-        assert wait_for(lambda: not twin.buzzer, 1.0)  # position: BUZZ 200 lasts 0.2 sim s
+        wait_for(lambda: not twin.buzzer, 1.0)  # position: BUZZ 200 lasts 0.2 sim s
         wires = rx(twin)
         if protocol == "keypad":
             assert wires[-2:] == ["rx 7", "rx 9"]
@@ -412,14 +404,14 @@ def test_a_robot_that_never_answers_gets_stops_until_it_does_and_no_second_move(
             driver.move(Forward(100))
         # The stop is repeated, never the move: a robot whose stop was not confirmed
         # gets no new move line.
-        assert wait_for(lambda: rx(twin).count(STOP_RX[protocol]) >= 3, 5.0), rx(twin)
+        wait_for(lambda: rx(twin).count(STOP_RX[protocol]) >= 3, 5.0, seen=lambda: rx(twin))
         assert rx(twin).count(MOVE_RX[protocol]) == 1
-        assert wait_for(lambda: twin.moving is None, 2.0)
+        wait_for(lambda: twin.moving is None, 2.0)
         assert driver.pose_uncertain and driver.stopper.pending
         assert driver.ping() is False
         twin.faults.no_echo = False
         # The next repeat is answered: the stop is acknowledged and the repeats end.
-        assert wait_for(lambda: not driver.stopper.pending, 3.0)
+        wait_for(lambda: not driver.stopper.pending, 3.0)
         assert driver.ping() is True
         driver.set_pose(twin.true_pose)
         assert not driver.pose_uncertain
@@ -466,14 +458,14 @@ def _run_in_thread(fn):
 def test_estop_while_moving_stops_at_once_and_refuses_until_reset(protocol):
     with rig(protocol) as (twin, driver, _):
         t, box = _run_in_thread(lambda: driver.move(Forward(3000)))
-        assert wait_for(lambda: twin.true_pose.x_mm > START.x_mm + 100, 5.0)
+        wait_for(lambda: twin.true_pose.x_mm > START.x_mm + 100, 5.0)
         wall0 = time.monotonic()
         sim_at_estop = twin.sim_s
         driver.estop()
         # Straight to the wire, not behind the move (which has seconds to go); a bound that
         # tells the two apart on a loaded box, not a speed target (make bench has that).
         assert time.monotonic() - wall0 < 0.5
-        assert wait_for(lambda: twin.moving is None, 1.0)
+        wait_for(lambda: twin.moving is None, 1.0)
         stops = [e for e in twin.events() if e.what.startswith(("stop", "done"))]
         assert stops[-1].sim_s - sim_at_estop < 0.3  # simulated seconds: promptly
         t.join(5)
@@ -495,7 +487,7 @@ def test_estop_while_moving_stops_at_once_and_refuses_until_reset(protocol):
 def test_abort_mid_leg_reports_partial_distance(protocol):
     with rig(protocol) as (twin, driver, _):
         t, box = _run_in_thread(lambda: driver.move(Forward(500)))
-        assert wait_for(lambda: twin.true_pose.x_mm > START.x_mm + 150, 5.0)
+        wait_for(lambda: twin.true_pose.x_mm > START.x_mm + 150, 5.0)
         driver.stop()
         t.join(5)
         out = box["value"]
@@ -512,7 +504,7 @@ def test_stop_before_the_move_was_acknowledged():
     with rig("position") as (twin, driver, _):
         twin.faults.drop_bytes = 0.0
         t, box = _run_in_thread(lambda: driver.move(Forward(500)))
-        assert wait_for(lambda: "rx F 500" in rx(twin), 2.0)
+        wait_for(lambda: "rx F 500" in rx(twin), 2.0)
         driver.stop()
         t.join(5)
         out = box["value"]
@@ -548,9 +540,9 @@ def test_heartbeat_thread_reports_a_dead_link():
     with rig("position", spec=spec, on_link=states.append) as (twin, driver, _):
         driver.start_heartbeat()
         twin.faults.dead = True
-        assert wait_for(lambda: states == ["down"], 5.0)
+        wait_for(lambda: states == ["down"], 5.0)
         twin.faults.dead = False
-        assert wait_for(lambda: states == ["down", "up"], 5.0)
+        wait_for(lambda: states == ["down", "up"], 5.0)
 
 
 def test_unplug_and_replug_under_the_driver():
@@ -559,9 +551,9 @@ def test_unplug_and_replug_under_the_driver():
         driver.link._on_state = link_states.append  # observe the link's own reports
         twin.unplug()
         assert driver.ping() is False
-        assert wait_for(lambda: driver.link.state == "down", 2.0)
+        wait_for(lambda: driver.link.state == "down", 2.0)
         twin.replug()
-        assert wait_for(lambda: driver.ping(), 5.0)
+        wait_for(lambda: driver.ping(), 5.0)
         assert link_states[:1] == ["down"] and link_states[-1] == "up"
         assert driver.move(Forward(50)).completed
 
@@ -569,7 +561,7 @@ def test_unplug_and_replug_under_the_driver():
 def test_keypad_unplug_mid_move_accounts_the_time_driven():
     with rig("keypad") as (twin, driver, _):
         t, box = _run_in_thread(lambda: driver.move(Forward(400)))
-        assert wait_for(lambda: twin.true_pose.x_mm > START.x_mm + 50, 5.0)
+        wait_for(lambda: twin.true_pose.x_mm > START.x_mm + 50, 5.0)
         twin.unplug()  # no stop can get through now
         t.join(10)
         error = box.get("error")
@@ -583,7 +575,7 @@ def test_keypad_unplug_mid_move_accounts_the_time_driven():
 def test_unplug_during_a_move_is_a_link_fault_not_a_hang():
     with rig("position") as (twin, driver, _):
         t, box = _run_in_thread(lambda: driver.move(Forward(1000)))
-        assert wait_for(lambda: twin.moving == "F", 2.0)
+        wait_for(lambda: twin.moving == "F", 2.0)
         twin.unplug()
         t.join(10)
         assert not t.is_alive()

@@ -12,7 +12,8 @@ import threading
 import time
 
 import pytest
-from test_firebird import START, _run_in_thread, rig, wait_for
+from test_firebird import START, _run_in_thread, rig
+from waiting import wait_for
 
 from core.motion import Forward, Rotate
 from hardware.firebird_wire import POSITION_STOP
@@ -32,11 +33,13 @@ def wire_after(twin: FirebirdTwin, t0: float) -> list[str]:
 def assert_held(twin: FirebirdTwin, protocol: str, t0: float) -> None:
     """After an e-stop pressed at twin time `t0`: a stop came, no move line after it, and
     the robot stands still within OBEY_S."""
-    assert wait_for(lambda: STOP[protocol] in wire_after(twin, t0), OBEY_S), wire_after(twin, t0)
+    wait_for(
+        lambda: STOP[protocol] in wire_after(twin, t0), OBEY_S, seen=lambda: wire_after(twin, t0)
+    )
     seen = wire_after(twin, t0)
     after_stop = seen[seen.index(STOP[protocol]) :]
     assert not [w for w in after_stop if w.startswith(MOVES[protocol])], seen
-    assert wait_for(lambda: twin.moving is None, OBEY_S)
+    wait_for(lambda: twin.moving is None, OBEY_S)
 
 
 # -- finding 2: a retry re-sent the move after the e-stop -------------------------------
@@ -74,7 +77,7 @@ def test_the_position_stop_starts_with_a_newline():
 def test_a_stray_byte_before_the_stop_does_not_eat_it(protocol):
     with rig(protocol) as (twin, driver, _):
         t, _box = _run_in_thread(lambda: driver.move(Forward(3000)))
-        assert wait_for(lambda: twin.moving == "F", 2.0)
+        wait_for(lambda: twin.moving == "F", 2.0)
         twin.inject_noise(b"x")  # line noise just before the stop
         t0 = twin.sim_s
         driver.estop()
@@ -86,11 +89,11 @@ def test_a_stray_byte_before_the_stop_does_not_eat_it(protocol):
 def test_a_lost_stop_is_repeated_until_the_robot_obeys(protocol):
     with rig(protocol) as (twin, driver, _):
         t, box = _run_in_thread(lambda: driver.move(Forward(3000)))
-        assert wait_for(lambda: twin.moving == "F", 2.0)
+        wait_for(lambda: twin.moving == "F", 2.0)
         twin.faults.lose_stops = 2  # the first two stops never reach the robot
         t0 = twin.sim_s
         driver.estop()
-        assert wait_for(lambda: twin.moving is None, OBEY_S + 2 * driver.spec.ack_timeout_s)
+        wait_for(lambda: twin.moving is None, OBEY_S + 2 * driver.spec.ack_timeout_s)
         t.join(10)
         assert not box.get("value").completed
         assert driver.stopper.writes >= 3 and not driver.stopper.pending
@@ -104,7 +107,7 @@ def test_a_lost_stop_is_repeated_until_the_robot_obeys(protocol):
 def test_an_estop_goes_out_at_once_over_a_flooded_link(protocol):
     with rig(protocol) as (twin, driver, _):
         t, _box = _run_in_thread(lambda: driver.move(Rotate(720)))
-        assert wait_for(lambda: twin.moving == "L", 2.0)
+        wait_for(lambda: twin.moving == "L", 2.0)
         twin.faults.rx_bytes_per_s = 20_000.0  # slower than the writers: the buffers fill
         flooding = threading.Event()
         flooding.set()
@@ -145,7 +148,7 @@ def test_a_link_lost_mid_move_ends_the_move_at_once(protocol):
     with rig(protocol) as (twin, driver, _):
         # 10 m: the deadline is over 7 s of wall time away at the rigs' speed-up.
         t, box = _run_in_thread(lambda: driver.move(Forward(10_000)))
-        assert wait_for(lambda: twin.moving == "F", 2.0)
+        wait_for(lambda: twin.moving == "F", 2.0)
         twin.unplug()
         lost = time.monotonic()
         t.join(10)
@@ -155,14 +158,14 @@ def test_a_link_lost_mid_move_ends_the_move_at_once(protocol):
         assert driver.pose_uncertain
         twin.replug()
         # The stop is still being repeated: it reaches the robot once the link is back.
-        assert wait_for(lambda: twin.moving is None, 3.0)
+        wait_for(lambda: twin.moving is None, 3.0)
 
 
 def test_a_lost_ok_and_done_leave_the_pose_uncertain_not_zero():
     with rig("position") as (twin, driver, _):
         twin.mute_for(5.0 * driver.spec.ack_timeout_s)  # OK, DONE, the stop's OK: all lost
         t, box = _run_in_thread(lambda: driver.move(Forward(1000)))
-        assert wait_for(lambda: twin.moving == "F", 2.0)
+        wait_for(lambda: twin.moving == "F", 2.0)
         time.sleep(0.05)
         driver.estop()
         t.join(10)

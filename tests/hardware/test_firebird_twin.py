@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from waiting import wait_for
 
 from core.grid import Pose
 from core.robot import RobotSpec
@@ -12,15 +13,6 @@ from hardware.serialport import open_serial
 from hardware.sim.firebird_twin import FirebirdTwin
 
 SCALE = 20.0
-
-
-def wait_for(predicate, timeout_s: float = 3.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.001)
-    return predicate()
 
 
 def read_lines(port, n: int, timeout_s: float = 2.0) -> list[str]:
@@ -96,7 +88,7 @@ def test_keypad_echoes_every_byte_and_moves_until_stopped():
         assert twin.moving is None
         port.write(b"8")
         assert port.read(1) == b"8"
-        assert wait_for(lambda: twin.true_pose.y_mm < -150)  # keeps going by itself
+        wait_for(lambda: twin.true_pose.y_mm < -150, 3.0)  # keeps going by itself
         assert twin.moving == "F"
         port.write(b"5")
         assert port.read(1) == b"5"
@@ -107,7 +99,7 @@ def test_keypad_echoes_every_byte_and_moves_until_stopped():
         y_stopped = pose.y_mm
         port.write(b"4")
         assert port.read(1) == b"4"
-        assert wait_for(lambda: twin.true_pose.heading_deg > 120)  # spin left: CCW
+        wait_for(lambda: twin.true_pose.heading_deg > 120, 3.0)  # spin left: CCW
         port.write(b"5")
         assert port.read(1) == b"5"
         assert twin.true_pose.y_mm == y_stopped  # spinning in place

@@ -7,6 +7,7 @@ import threading
 from collections.abc import Iterator
 
 import pytest
+from waiting import wait_for
 
 from core.errors import InputError
 from core.sensors import SensorSample, SensorSpec, convert, find_spec
@@ -56,16 +57,6 @@ def take(feed: XBeeSensorFeed, n: int, timeout_s: float = 3.0) -> list[SensorSam
 
 def by_key(samples: list[SensorSample]) -> dict[tuple[str, str], SensorSample]:
     return {(s.node, s.channel): s for s in samples}
-
-
-def wait_for(predicate, timeout_s: float = 3.0) -> bool:  # type: ignore[no-untyped-def]
-    """Poll a condition set by the reader thread (real I/O on a pty: no clock to inject)."""
-    done = threading.Event()
-    for _ in range(int(timeout_s / 0.01)):
-        if predicate():
-            return True
-        done.wait(0.01)
-    return bool(predicate())
 
 
 @pytest.mark.parametrize("twin_feed", MODES, indirect=True, ids=[m[0] + str(m[2]) for m in MODES])
@@ -290,7 +281,7 @@ def test_close_ends_the_sync_iterator() -> None:
         twin.send_samples()
         first = next(feed.iter_samples(idle_timeout_s=3))
         assert first.channel in ("AD0", "AD1", "AD2")
-        assert wait_for(lambda: feed.stats.samples == 3)
+        wait_for(lambda: feed.stats.samples == 3, 3.0)
         feed.close()
         rest = list(feed.iter_samples())
         assert len(rest) == 2  # what was already queued, then the end
@@ -345,14 +336,14 @@ def test_node_names_come_from_node_discovery_before_any_sample(
     twin, feed = twin_feed
     # No sample yet: the names come from the coordinator's ND answer, so even the first
     # sample of a node configured by its NI finds its sensor.
-    assert wait_for(lambda: len(feed.node_names) == 2)
+    wait_for(lambda: len(feed.node_names) == 2, 3.0)
     assert feed.node_names == {ADDR["S1"]: "S1", ADDR["S2"]: "S2"}
     assert [c.command for c in twin.at_log] == ["ND"]
     twin.send_samples()
     first = take(feed, 3)
     spec = SensorSpec(subfield="S2", node="S2", channel="AD2")  # by name, not address
     assert [find_spec(s, [spec], feed.node_names) for s in first].count(spec) == 1
-    assert wait_for(lambda: len(feed.node_rssi) == 2)
+    wait_for(lambda: len(feed.node_rssi) == 2, 3.0)
     # Each node is asked for its RSSI only; nobody for a name ND already gave.
     assert sorted(twin.remote_log) == sorted([(ADDR["S1"], "DB"), (ADDR["S2"], "DB")])
 
@@ -367,7 +358,7 @@ def test_nodes_the_discovery_missed_are_asked_their_names(mode: str) -> None:
             twin.send_samples()
             first = take(feed, 3)
             assert all(s.rssi_dbm is None for s in first)  # not asked yet
-            assert wait_for(lambda: len(feed.node_names) == 2 and len(feed.node_rssi) == 2)
+            wait_for(lambda: len(feed.node_names) == 2 and len(feed.node_rssi) == 2, 3.0)
             assert feed.node_names == {ADDR["S1"]: "S1", ADDR["S2"]: "S2"}
             assert feed.node_rssi == {ADDR["S1"]: -48.0, ADDR["S2"]: -61.0}
             twin.send_samples()

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 import serial
 from serial.tools.list_ports_common import ListPortInfo
+from waiting import wait_for
 
 from hardware.serialport import (
     LinkDown,
@@ -55,15 +56,6 @@ def read_exactly(fd: int, n: int, timeout_s: float = 2.0) -> bytes:
         if ready:
             out += os.read(fd, n - len(out))
     return out
-
-
-def wait_for(predicate, timeout_s: float = 3.0, step_s: float = 0.005) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
 
 
 # -- open_serial -----------------------------------------------------------------------
@@ -226,17 +218,17 @@ def test_link_reports_down_on_unplug_and_up_on_replug():
         try:
             assert states == ["up"]
             link.write(b"5")
-            assert wait_for(lambda: link.read_available() == b"5")
+            wait_for(lambda: link.read_available() == b"5", 3.0)
             twin.unplug()
-            assert wait_for(lambda: (link.read(1), link.state)[1] == "down")
+            wait_for(lambda: (link.read(1), link.state)[1] == "down", 3.0)
             assert states == ["up", "down"]
             with pytest.raises(LinkDown):
                 link.write(b"5")
             twin.replug()
-            assert wait_for(lambda: (link.read(1), link.state)[1] == "up")
+            wait_for(lambda: (link.read(1), link.state)[1] == "up", 3.0)
             assert states == ["up", "down", "up"]
             link.write(b"5")
-            assert wait_for(lambda: link.read_available() == b"5")
+            wait_for(lambda: link.read_available() == b"5", 3.0)
         finally:
             link.close()
     assert states[-1] == "closed"
@@ -363,7 +355,7 @@ def test_lazy_link_connects_when_the_device_appears(tmp_path):
         master, slave = os.openpty()
         tty.setraw(slave)
         os.symlink(os.ttyname(slave), path)
-        assert wait_for(lambda: (link.read(1), link.state)[1] == "up")
+        wait_for(lambda: (link.read(1), link.state)[1] == "up", 3.0)
         assert states == ["up"]
         os.close(master)
         os.close(slave)
