@@ -133,6 +133,7 @@ def test_an_exception_escaping_the_console_app_halts_and_closes_the_engine() -> 
     and the engine closed all the same."""
     from console.commands.tui import run_app
 
+    before = signal.getsignal(signal.SIGHUP)  # SIG_IGN under nohup, else SIG_DFL
     system = simulated()
     order = watch_teardown(system)
     app = in_process_app(system)
@@ -145,7 +146,7 @@ def test_an_exception_escaping_the_console_app_halts_and_closes_the_engine() -> 
         run_app(app, system)
     assert system.closed
     assert order[0] == "halt" and order[-1].startswith("engine.stop"), order
-    assert signal.getsignal(signal.SIGHUP) is signal.SIG_DFL  # handlers put back
+    assert signal.getsignal(signal.SIGHUP) == before  # handlers put back
 
 
 async def test_an_exception_escaping_serve_halts_the_robot_before_teardown(
@@ -193,6 +194,7 @@ async def test_an_exception_escaping_serve_halts_the_robot_before_teardown(
 def test_halt_reaches_the_robot_from_a_signal_in_another_thread() -> None:
     """A signal the kernel hands to some other thread halts at once, while the main thread
     is blocked (here waiting on a lock) and cannot run the Python-level handler."""
+    before = signal.getsignal(signal.SIGTERM)
     calls: list[tuple[str, bool]] = []
     woke = threading.Event()
 
@@ -216,7 +218,7 @@ def test_halt_reaches_the_robot_from_a_signal_in_another_thread() -> None:
     assert calls[0] == ("halt", False), calls
     assert ("request", True) in calls and calls.index(("request", True)) > 0
     assert shutdown.signum == signal.SIGTERM
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert signal.getsignal(signal.SIGTERM) == before  # handlers put back
 
 
 def test_a_wedged_teardown_ends_at_the_deadline_with_the_robot_halted_again() -> None:
