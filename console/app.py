@@ -35,7 +35,7 @@ from console.widgets.field_map import FieldMapPanel
 from console.widgets.robot import RobotPanel
 from console.widgets.sensors import SensorsHeader, SensorsTable
 from console.widgets.status import StatusLine, clock_text
-from core.protocol import MOVING_STATES, InspectionResult, MessageError, inspection_from_message
+from core.protocol import MOVING_STATES, InspectionResult, MessageError
 
 ClientFactory = Callable[[], EngineClient]
 STOPPED_STATES = frozenset({"estopped", "fault"})
@@ -519,7 +519,7 @@ class FieldwatchApp(App[int]):
         results = []
         for m in reply.get("inspections") or ():
             try:
-                results.append(inspection_from_message(m))
+                results.append(InspectionResult.from_message(m))
             except MessageError:
                 continue  # one unreadable entry hides only itself
         return results

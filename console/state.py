@@ -22,7 +22,6 @@ from core.protocol import (
     FaultEvent,
     InspectionEvent,
     InspectionResult,
-    LastInspection,
     LinkEvent,
     MapEvent,
     Message,
@@ -337,8 +336,7 @@ class ConsoleState:
         self.inspections.append(result)
         view = self.subfields.get(result.subfield)
         if view is not None:
-            last = LastInspection(result.verdict, result.mean_vwc_pct, result.time_s)
-            self.subfields[view.id] = replace(view, last_inspection=last)
+            self.subfields[view.id] = replace(view, last_inspection=result)
             self._dirty_rows.add(view.id)
         mean = f" {result.mean_vwc_pct:.1f} %" if result.mean_vwc_pct is not None else ""
         sensor = (

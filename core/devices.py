@@ -18,7 +18,8 @@ from core.motion import Command
 from core.sensors import AlarmChange, SensorReading, SensorSample
 
 if TYPE_CHECKING:
-    from core.store import InspectionLike, Mission, MissionState, StoredInspection
+    from core.protocol import InspectionResult, MissionState
+    from core.store import Mission
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,7 @@ class HistoryStore(Protocol):
     ) -> int: ...
 
     def add_inspection(
-        self, result: InspectionLike, frames: Sequence[np.ndarray | None] = ()
+        self, result: InspectionResult, frames: Sequence[np.ndarray | None] = ()
     ) -> int: ...
 
     def mark_interrupted(self, time: float | None = None) -> list[int]: ...
@@ -132,4 +133,4 @@ class HistoryStore(Protocol):
 
     def inspections(
         self, since: float | None = None, limit: int | None = None
-    ) -> list[StoredInspection]: ...
+    ) -> list[InspectionResult]: ...

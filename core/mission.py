@@ -4,14 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
 from core.grid import Cell
 from core.motion import Command, Forward, Rotate
-
-Verdict = Literal["confirmed", "false-alarm", "ok", "incomplete"]
+from core.protocol.inspection import InspectionResult, ViewpointValue
+from core.protocol.states import Verdict
 
 
 @dataclass(frozen=True)
@@ -51,40 +50,8 @@ class Leg:
     stop: Stop
 
 
-@dataclass(frozen=True)
-class ViewpointValue:
-    """What one viewpoint of an inspection saw."""
-
-    cell: Cell
-    vwc_pct: float | None
-    mean_gray: float | None = None
-    soil_fraction: float | None = None
-    in_range: bool = True
-    reason: str | None = None
-    """Why there is no value: `no frame`, `not reached`, or the estimator's reason."""
-
-
 NO_FRAME = "no frame"
 NOT_REACHED = "not reached"
-
-
-@dataclass(frozen=True)
-class InspectionResult:
-    """The outcome of inspecting one subfield on one mission."""
-
-    mission: int
-    subfield: str
-    verdict: Verdict
-    mean_vwc_pct: float | None
-    min_vwc_pct: float | None
-    max_vwc_pct: float | None
-    viewpoints: tuple[ViewpointValue, ...]
-    sensor_vwc_pct: float | None
-    """The sensor reading that raised the inspection (latest when requested by hand)."""
-    time_s: float
-    threshold_pct: float
-    reason: str | None = None
-    """Why the verdict is `incomplete`, else None."""
 
 
 def partial(command: Command, done: float) -> Command:

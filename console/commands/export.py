@@ -14,7 +14,8 @@ from core.clock import iso_utc, parse_iso
 from core.config import load_config
 from core.errors import InputError
 from core.paths import DB_NAME, data_dir
-from core.store import Store, StoredInspection, StoreError
+from core.protocol import InspectionResult
+from core.store import Store, StoreError
 
 KINDS = ("readings", "inspections", "events")
 
@@ -93,7 +94,7 @@ def _reading_record(r: Any) -> dict[str, Any]:
     }
 
 
-def _inspection_record(i: StoredInspection) -> dict[str, Any]:
+def _inspection_record(i: InspectionResult) -> dict[str, Any]:
     return {
         "id": i.id,
         "time": iso_utc(i.time_s),

@@ -19,7 +19,7 @@ from textual.strip import Strip
 from textual.widget import Widget
 
 from console.state import ConsoleState
-from core.protocol import LastInspection, SubfieldView
+from core.protocol import InspectionResult, SubfieldView
 from core.trend import TREND_POINTS, TREND_STEP_S
 
 BARS = "▁▂▃▄▅▆▇█"
@@ -109,7 +109,7 @@ Cell = tuple[str, str]
 """(text, style) of one table cell."""
 
 
-def format_inspection(result: LastInspection | None) -> Cell:
+def format_inspection(result: InspectionResult | None) -> Cell:
     if result is None:
         return ("—", "dim")
     value = f" {result.mean_vwc_pct:.1f}%" if result.mean_vwc_pct is not None else ""

@@ -13,7 +13,7 @@ from core.clock import Clock
 from core.errors import FieldwatchError, InputError
 from core.grid import FieldMap
 from core.mission import InspectionResult
-from core.protocol import Message, inspection_fields
+from core.protocol import Message
 
 log = logging.getLogger("fieldwatch.engine")
 
@@ -147,7 +147,7 @@ def history_messages(
     if limit == 0:
         return []
     items = list(results)[-limit:]
-    return [{"time": clock.iso(r.time_s), **inspection_fields(r)} for r in items]
+    return [{"time": clock.iso(r.time_s), **r.to_message()} for r in items]
 
 
 def ok(cid: Any, **fields: Any) -> Message:

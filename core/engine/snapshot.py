@@ -8,7 +8,6 @@ from core.grid import FieldMap, field_map_to_dict
 from core.protocol import (
     ActiveMission,
     EngineState,
-    LastInspection,
     Message,
     MissionView,
     RobotView,
@@ -67,9 +66,7 @@ def _subfield_view(sub: LiveSubfield, now: float, queued: bool) -> SubfieldView:
         age_s=t.age_s(now),
         history=tuple(sub.history),
         cooldown_until_s=sub.cooldown_until if cooling else None,
-        last_inspection=None
-        if last is None
-        else LastInspection(last.verdict, last.mean_vwc_pct, last.time_s),
+        last_inspection=last,
         node=sub.node,
         name=sub.name,
         queued=queued,

@@ -1,10 +1,8 @@
 """The control protocol (docs/control-protocol.md), defined once: its state sets, every event
-and the snapshot, each a frozen value with its JSON form (`to_message`) and decoding.
+and the snapshot, each a frozen value with its JSON form (`to_message`) and decoding, and the
+one inspection record (`InspectionResult`, its `ViewpointValue`s) the engine, store and console
+share."""
 
-The inspection record it carries is `core.mission`'s `InspectionResult` (with its
-`ViewpointValue`s), exported here with the rest."""
-
-from core.mission import InspectionResult, ViewpointValue
 from core.protocol.events import (
     AlarmEvent,
     Event,
@@ -17,15 +15,13 @@ from core.protocol.events import (
     RobotEvent,
     StateEvent,
     event_from_message,
-    inspection_fields,
-    inspection_from_message,
 )
 from core.protocol.fields import parse_time
+from core.protocol.inspection import InspectionResult, ViewpointValue
 from core.protocol.snapshot import (
     IDLE_ROBOT,
     ActiveMission,
     EngineState,
-    LastInspection,
     MissionView,
     RobotView,
     SubfieldView,
@@ -82,7 +78,6 @@ __all__ = [
     "FinalMissionState",
     "InspectionEvent",
     "InspectionResult",
-    "LastInspection",
     "LinkEvent",
     "LinkState",
     "LiveState",
@@ -104,8 +99,6 @@ __all__ = [
     "Verdict",
     "ViewpointValue",
     "event_from_message",
-    "inspection_fields",
-    "inspection_from_message",
     "mission_state",
     "parse_time",
     "snapshot_message",

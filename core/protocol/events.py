@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from core.grid import Cell, Pose
-from core.mission import InspectionResult, ViewpointValue
 from core.motion import Command
 from core.protocol.fields import (
     cell_json,
@@ -24,19 +23,18 @@ from core.protocol.fields import (
     read_cells,
     read_command,
     read_int,
-    read_list,
     read_names,
     read_num,
     read_pose,
     read_str,
     rounded,
 )
+from core.protocol.inspection import InspectionResult
 from core.protocol.states import (
     LINK_STATES,
     MISSION_EVENT_STATES,
     ROBOT_STATES,
     SUBFIELD_STATES,
-    VERDICTS,
     Message,
     MessageError,
 )
@@ -201,72 +199,6 @@ class RobotEvent:
         )
 
 
-def inspection_fields(result: InspectionResult) -> Message:
-    """An inspection result as the protocol's fields (without type/kind/time)."""
-    return {
-        "mission": result.mission,
-        "subfield": result.subfield,
-        "verdict": result.verdict,
-        "mean_vwc_pct": rounded(result.mean_vwc_pct),
-        "min_vwc_pct": rounded(result.min_vwc_pct),
-        "max_vwc_pct": rounded(result.max_vwc_pct),
-        "viewpoints": [
-            {
-                "cell": [int(v.cell[0]), int(v.cell[1])],
-                "vwc_pct": rounded(v.vwc_pct),
-                "mean_gray": rounded(v.mean_gray),
-                "soil_fraction": rounded(v.soil_fraction, 3),
-                "in_range": bool(v.in_range),
-                "reason": v.reason,
-            }
-            for v in result.viewpoints
-        ],
-        "sensor_vwc_pct": rounded(result.sensor_vwc_pct),
-        "threshold_pct": rounded(result.threshold_pct),
-        "reason": result.reason,
-    }
-
-
-def _viewpoint(v: Any) -> ViewpointValue | None:
-    cell = read_cell(v.get("cell")) if isinstance(v, dict) else None
-    if cell is None:
-        return None
-    in_range = v.get("in_range")
-    return ViewpointValue(
-        cell,
-        read_num(v.get("vwc_pct")),
-        read_num(v.get("mean_gray")),
-        read_num(v.get("soil_fraction")),
-        in_range if isinstance(in_range, bool) else True,
-        read_str(v.get("reason")),
-    )
-
-
-def inspection_from_message(m: Any) -> InspectionResult:
-    """The result of an `inspection` event or of an entry of a `history` reply; viewpoints
-    without a cell are left out.
-
-    `mission` and `threshold_pct` read as None when absent (a client can show a result without
-    them), though `InspectionResult` types them as always there: the engine always sends them.
-    """
-    m = mapping(m)
-    return InspectionResult(
-        mission=read_int(m.get("mission")),  # type: ignore[arg-type]
-        subfield=need(m, "subfield", read_str, "a subfield id"),
-        verdict=need(m, "verdict", lambda v: one_of(v, VERDICTS), f"one of {sorted(VERDICTS)}"),
-        mean_vwc_pct=read_num(m.get("mean_vwc_pct")),
-        min_vwc_pct=read_num(m.get("min_vwc_pct")),
-        max_vwc_pct=read_num(m.get("max_vwc_pct")),
-        viewpoints=tuple(
-            v for v in map(_viewpoint, read_list(m.get("viewpoints"))) if v is not None
-        ),
-        sensor_vwc_pct=read_num(m.get("sensor_vwc_pct")),
-        time_s=need_time(m),
-        threshold_pct=read_num(m.get("threshold_pct")),  # type: ignore[arg-type]
-        reason=read_str(m.get("reason")),
-    )
-
-
 @dataclass(frozen=True)
 class InspectionEvent:
     """A subfield was inspected: the verdict and what each viewpoint saw."""
@@ -278,11 +210,11 @@ class InspectionEvent:
         return self.result.time_s
 
     def to_message(self) -> Message:
-        return event_json("inspection", self.result.time_s, **inspection_fields(self.result))
+        return event_json("inspection", self.result.time_s, **self.result.to_message())
 
     @classmethod
     def from_message(cls, m: Mapping[str, Any]) -> InspectionEvent:
-        return cls(inspection_from_message(m))
+        return cls(InspectionResult.from_message(m))
 
 
 @dataclass(frozen=True)

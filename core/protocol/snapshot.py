@@ -32,38 +32,16 @@ from core.protocol.fields import (
     read_str,
     rounded,
 )
+from core.protocol.inspection import InspectionResult
 from core.protocol.states import (
     LINK_STATES,
     LIVE_STATES,
     MISSION_STATES,
     ROBOT_STATES,
     SUBFIELD_STATES,
-    VERDICTS,
     Message,
     MessageError,
 )
-
-
-@dataclass(frozen=True)
-class LastInspection:
-    """A subfield's latest verdict, as its snapshot row carries it."""
-
-    verdict: str
-    mean_vwc_pct: float | None
-    time_s: float
-
-    def to_message(self) -> Message:
-        return {
-            "verdict": self.verdict,
-            "mean_vwc_pct": rounded(self.mean_vwc_pct),
-            "time": iso_utc(self.time_s),
-        }
-
-    @classmethod
-    def from_message(cls, m: Any) -> LastInspection:
-        m = mapping(m)
-        verdict = need(m, "verdict", lambda v: one_of(v, VERDICTS), "a verdict")
-        return cls(verdict, read_num(m.get("mean_vwc_pct")), need_time(m))
 
 
 @dataclass(frozen=True)
@@ -79,7 +57,8 @@ class SubfieldView:
     history: tuple[tuple[float, float], ...] = ()
     """The trend: (engine time, VWC %), oldest first, kept by `core.trend.add_point`."""
     cooldown_until_s: float | None = None
-    last_inspection: LastInspection | None = None
+    last_inspection: InspectionResult | None = None
+    """The latest verdict; the snapshot sends its summary (verdict, mean, time)."""
     node: str | None = None
     queued: bool = False
     name: str | None = None
@@ -106,7 +85,7 @@ class SubfieldView:
             "cooldown_until": iso_or_none(self.cooldown_until_s),
             "last_inspection": None
             if self.last_inspection is None
-            else self.last_inspection.to_message(),
+            else self.last_inspection.summary_message(),
             "node": self.node,
             "name": self.name,
             "queued": self.queued,
@@ -126,7 +105,9 @@ class SubfieldView:
                     history.append((t, v))
         last = m.get("last_inspection")
         try:
-            last_inspection = None if last is None else LastInspection.from_message(last)
+            last_inspection = (
+                None if last is None else InspectionResult.from_summary(last, str(m.get("id")))
+            )
         except MessageError:
             last_inspection = None
         name = read_str(m.get("name"))

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from typing import Any, Literal, get_args
 
-from core.mission import Verdict
-
 Message = dict[str, Any]
 
 # --- the state sets ---------------------------------------------------------------------------
@@ -23,6 +21,9 @@ MissionState = Literal["queued", "running", FinalMissionState]
 FinalMissionEventState = Literal["finished", "aborted", "failed", "interrupted"]
 MissionEventState = Literal["queued", "started", "leg", FinalMissionEventState]
 """What a `mission` event says happened."""
+Verdict = Literal["confirmed", "false-alarm", "ok", "incomplete"]
+"""`false-alarm`: a dry alarm the camera did not confirm; `ok`: an inspection asked for on a
+healthy subfield that found it healthy; `incomplete`: too few viewpoints gave a value."""
 LinkState = Literal["up", "down", "unknown"]
 """`unknown` until a link has first been seen; events say only `up` or `down`."""
 EventKind = Literal[

@@ -13,8 +13,9 @@ INSERT_EVENT = "INSERT INTO events (time, kind, payload) VALUES (?,?,?)"
 
 
 @dataclass(frozen=True)
-class Event:
-    """One engine event as published (kind, time, JSON payload)."""
+class LoggedEvent:
+    """One engine event as the store's event log keeps it (row id, kind, time, the message
+    without its type/kind/time as a JSON payload): not `core.protocol.Event`, a value."""
 
     id: int
     kind: str
@@ -35,11 +36,13 @@ def add_event(db: Db, kind: str, time: float, payload: dict[str, Any]) -> int:
     return db.write(INSERT_EVENT, event_row(kind, time, payload))
 
 
-def iter_events(db: Db, since: float | None = None, kind: str | None = None) -> Iterator[Event]:
+def iter_events(
+    db: Db, since: float | None = None, kind: str | None = None
+) -> Iterator[LoggedEvent]:
     where, params = since_clause(since)
     if kind is not None:
         where += (" AND" if where else " WHERE") + " kind = ?"
         params = (*params, kind)
     cur = db.query(f"SELECT id, kind, time, payload FROM events{where} ORDER BY time, id", params)
     for r in cur:
-        yield Event(r[0], r[1], r[2], json.loads(r[3]))
+        yield LoggedEvent(r[0], r[1], r[2], json.loads(r[3]))

@@ -7,83 +7,17 @@ import os
 import re
 import sqlite3
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Protocol
 
 import cv2
 import numpy as np
 
-from core.grid import Cell
 from core.paths import FRAMES_DIR
+from core.protocol import VERDICTS, InspectionResult, ViewpointValue
 from core.store.db import Db, real, since_clause
 from core.store.errors import StoreError
 
-Verdict = Literal["confirmed", "false-alarm", "ok", "incomplete"]
-
-VERDICTS: tuple[str, ...] = ("confirmed", "false-alarm", "ok", "incomplete")
-
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9_-]+")
-
-
-class ViewpointLike(Protocol):
-    """What `add_inspection` reads from each viewpoint (core.mission.ViewpointValue fits)."""
-
-    cell: Cell
-    vwc_pct: float | None
-    mean_gray: float | None
-    soil_fraction: float | None
-    in_range: bool
-    reason: str | None
-
-
-class InspectionLike(Protocol):
-    """What `add_inspection` reads from a result (core.mission.InspectionResult fits)."""
-
-    mission: int | None
-    subfield: str
-    verdict: str
-    mean_vwc_pct: float | None
-    min_vwc_pct: float | None
-    max_vwc_pct: float | None
-    viewpoints: Sequence[ViewpointLike]
-    sensor_vwc_pct: float | None
-    time_s: float
-    threshold_pct: float | None
-    reason: str | None
-
-
-@dataclass(frozen=True)
-class StoredViewpoint:
-    """What one viewpoint of a stored inspection saw, and its saved frame."""
-
-    cell: Cell
-    vwc_pct: float | None
-    mean_gray: float | None
-    soil_fraction: float | None
-    in_range: bool
-    reason: str | None
-    frame: Path | None
-    """The camera frame saved as PNG, None when there was none."""
-
-
-@dataclass(frozen=True)
-class StoredInspection:
-    """An inspection result as stored, with its row id and frame files."""
-
-    id: int
-    mission: int | None
-    subfield: str
-    verdict: Verdict
-    mean_vwc_pct: float | None
-    min_vwc_pct: float | None
-    max_vwc_pct: float | None
-    sensor_vwc_pct: float | None
-    """The sensor reading that raised the alarm (or was current when asked)."""
-    threshold_pct: float | None
-    reason: str | None
-    viewpoints: tuple[StoredViewpoint, ...]
-    time_s: float
 
 
 def _encode_png(frame: np.ndarray) -> bytes:
@@ -128,14 +62,16 @@ def _unlink(paths: Iterable[Path]) -> None:
 def add_inspection(
     db: Db,
     frames_dir: Path,
-    result: InspectionLike,
+    result: InspectionResult,
     frames: Sequence[np.ndarray | None],
     *,
     durable: bool,
 ) -> int:
     """See `Store.add_inspection`; `durable` syncs each frame file and its directory."""
     if result.verdict not in VERDICTS:
-        raise ValueError(f"verdict {result.verdict!r}: expected one of {', '.join(VERDICTS)}")
+        raise ValueError(
+            f"verdict {result.verdict!r}: expected one of {', '.join(sorted(VERDICTS))}"
+        )
     viewpoints = list(result.viewpoints)
     if frames and len(frames) != len(viewpoints):
         raise ValueError(f"{len(frames)} frames for {len(viewpoints)} viewpoints")
@@ -156,8 +92,8 @@ def add_inspection(
                     real(result.min_vwc_pct),
                     real(result.max_vwc_pct),
                     real(result.sensor_vwc_pct),
-                    real(getattr(result, "threshold_pct", None)),
-                    getattr(result, "reason", None),
+                    real(result.threshold_pct),
+                    result.reason,
                     float(result.time_s),
                 ),
             )
@@ -177,10 +113,10 @@ def add_inspection(
                         int(vp.cell[0]),
                         int(vp.cell[1]),
                         real(vp.vwc_pct),
-                        real(getattr(vp, "mean_gray", None)),
-                        real(getattr(vp, "soil_fraction", None)),
-                        int(bool(getattr(vp, "in_range", True))),
-                        getattr(vp, "reason", None),
+                        real(vp.mean_gray),
+                        real(vp.soil_fraction),
+                        int(bool(vp.in_range)),
+                        vp.reason,
                         None if name is None else f"{FRAMES_DIR}/{name}",
                     ),
                 )
@@ -195,7 +131,7 @@ def add_inspection(
 
 def inspections(
     db: Db, since: float | None = None, limit: int | None = None
-) -> list[StoredInspection]:
+) -> list[InspectionResult]:
     where, params = since_clause(since)
     sql = (
         "SELECT id, mission, subfield, verdict, mean_vwc_pct, min_vwc_pct, max_vwc_pct,"
@@ -210,7 +146,7 @@ def inspections(
     if not heads:
         return []
     ids = [h[0] for h in heads]
-    vps: dict[int, list[StoredViewpoint]] = {i: [] for i in ids}
+    vps: dict[int, list[ViewpointValue]] = {i: [] for i in ids}
     # Chunked so a large export never exceeds SQLite's limit on bound parameters.
     for start in range(0, len(ids), 500):
         chunk = ids[start : start + 500]
@@ -223,10 +159,10 @@ def inspections(
         for r in cur:
             frame = None if r[8] is None else db.path.parent / r[8]
             vps[r[0]].append(
-                StoredViewpoint((r[1], r[2]), r[3], r[4], r[5], bool(r[6]), r[7], frame)
+                ViewpointValue((r[1], r[2]), r[3], r[4], r[5], bool(r[6]), r[7], frame)
             )
     return [
-        StoredInspection(
+        InspectionResult(
             id=h[0],
             mission=h[1],
             subfield=h[2],

@@ -5,17 +5,16 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from core.devices import MoveOutcome
 from core.grid import Pose
 from core.motion import Rotate
+from core.protocol import FINAL_MISSION_STATES, MissionState
 from core.store.db import Db
 
-MissionState = Literal["queued", "running", "done", "aborted", "failed", "interrupted"]
-
-MISSION_STATES: tuple[str, ...] = ("queued", "running", "done", "aborted", "failed", "interrupted")
-FINAL_MISSION_STATES: frozenset[str] = frozenset({"done", "aborted", "failed", "interrupted"})
+MISSION_STATES: tuple[str, ...] = get_args(MissionState)
+"""The protocol's mission states, in their order (for messages)."""
 
 _MISSION_COLUMNS = "id, subfields, state, reason, created, started, ended"
 

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
-from typing import Any
+from typing import Any, get_args
 
+from core.protocol import SubfieldState
 from core.sensors import AlarmChange, SensorReading
 from core.store.db import Db, real, since_clause
 
-READING_STATES: tuple[str, ...] = ("ok", "dry", "stale", "fault", "unknown")
+READING_STATES: tuple[str, ...] = get_args(SubfieldState)
+"""The protocol's subfield states, in their order (for messages)."""
 
 _READING_COLUMNS = (
     "subfield, node, channel, raw, pin_v, sensor_v, vwc_pct, state, time, supply_v, rssi_dbm"

@@ -13,15 +13,15 @@ import numpy as np
 from core.devices import MoveOutcome
 from core.grid import Pose
 from core.paths import DB_NAME, FRAMES_DIR
+from core.protocol import InspectionResult, MissionState
 from core.sensors import AlarmChange, SensorReading
 from core.store import events as _events
 from core.store import inspections as _inspections
 from core.store import missions as _missions
 from core.store import readings as _readings
 from core.store.db import Db, connect
-from core.store.events import INSERT_EVENT, Event, event_row
-from core.store.inspections import InspectionLike, StoredInspection
-from core.store.missions import LegRecord, Mission, MissionState
+from core.store.events import INSERT_EVENT, LoggedEvent, event_row
+from core.store.missions import LegRecord, Mission
 from core.store.readings import INSERT_ALARM, INSERT_READING, alarm_row, reading_row
 
 
@@ -160,7 +160,7 @@ class Store:
         return _missions.add_leg(self._db, mission, index, outcome, pose, time)
 
     def add_inspection(
-        self, result: InspectionLike, frames: Sequence[np.ndarray | None] = ()
+        self, result: InspectionResult, frames: Sequence[np.ndarray | None] = ()
     ) -> int:
         """Store an inspection result (a `core.mission.InspectionResult`) and save its frames
         as PNG files in `frames/` (`m<mission>-<subfield>-i<inspection>-v<viewpoint>.png`);
@@ -237,15 +237,17 @@ class Store:
 
     def inspections(
         self, since: float | None = None, limit: int | None = None
-    ) -> list[StoredInspection]:
+    ) -> list[InspectionResult]:
         """Inspections at or after `since`, oldest first; with `limit`, only the newest
         `limit` of them (still oldest first)."""
         return _inspections.inspections(self._db, since, limit)
 
-    def iter_events(self, since: float | None = None, kind: str | None = None) -> Iterator[Event]:
+    def iter_events(
+        self, since: float | None = None, kind: str | None = None
+    ) -> Iterator[LoggedEvent]:
         """Events at or after `since`, oldest first, streamed; optionally of one kind."""
         return _events.iter_events(self._db, since, kind)
 
-    def events(self, since: float | None = None, kind: str | None = None) -> list[Event]:
+    def events(self, since: float | None = None, kind: str | None = None) -> list[LoggedEvent]:
         """Events at or after `since`, oldest first; optionally of one kind."""
         return list(self.iter_events(since, kind))

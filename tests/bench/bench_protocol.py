@@ -21,7 +21,7 @@ from core.motion import Forward
 from core.protocol import (
     ActiveMission,
     EngineState,
-    LastInspection,
+    InspectionResult,
     MissionView,
     ReadingEvent,
     RobotView,
@@ -43,7 +43,9 @@ def snapshot_value() -> EngineState:
             sensor_v=2.41,
             age_s=3.0,
             history=tuple((T - 60.0 * (240 - i), 25.0 + (i % 13) / 4) for i in range(240)),
-            last_inspection=LastInspection("false-alarm", 33.0, T - 1800.0),
+            last_inspection=InspectionResult(  # what a snapshot's summary carries
+                None, "S1", "false-alarm", 33.0, None, None, (), None, T - 1800.0, None
+            ),
             node=f"0013A20041B2C3D{k}",
             name=f"bed {k}",
         )

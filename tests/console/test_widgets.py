@@ -22,7 +22,7 @@ from console.widgets.robot import format_command, robot_text
 from console.widgets.sensors import BARS, format_age, sensor_cells, sparkline
 from console.widgets.status import clock_text, status_text
 from core.motion import Forward, Rotate
-from core.protocol import inspection_from_message, parse_time
+from core.protocol import InspectionResult, parse_time
 
 
 def state_after(*messages: dict) -> ConsoleState:
@@ -320,7 +320,7 @@ def test_take_changes_reports_rows_and_panels_once() -> None:
 
 
 def test_history_row_lists_every_viewpoint_value() -> None:
-    result = inspection_from_message(
+    result = InspectionResult.from_message(
         {
             "time": iso(30),
             "threshold_pct": 20.0,

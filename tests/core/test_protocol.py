@@ -28,7 +28,6 @@ from core.protocol import (
     FaultEvent,
     InspectionEvent,
     InspectionResult,
-    LastInspection,
     LinkEvent,
     MapEvent,
     MessageError,
@@ -314,7 +313,9 @@ def _snapshot_value() -> EngineState:
                 age_s=3.0,
                 history=tuple((t0 + 60.0 * k, 30.0 + k / 4) for k in range(240)),
                 cooldown_until_s=T + 600.0,
-                last_inspection=LastInspection("false-alarm", 33.0, T - 1800.0),
+                last_inspection=InspectionResult(  # what a snapshot's summary carries
+                    None, "S1", "false-alarm", 33.0, None, None, (), None, T - 1800.0, None
+                ),
                 node="0013A20041B2C3D4",
                 queued=True,
                 name="north bed",

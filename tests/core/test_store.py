@@ -5,9 +5,10 @@ from __future__ import annotations
 import hashlib
 import random
 import sqlite3
-from dataclasses import dataclass
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -20,6 +21,7 @@ from core.errors import InputError
 from core.grid import Pose
 from core.motion import Forward, Rotate
 from core.paths import DB_NAME
+from core.protocol import InspectionResult, ViewpointValue
 from core.sensors import AlarmChange, SensorReading
 from core.store import (
     Store,
@@ -28,33 +30,11 @@ from core.store import (
 )
 
 
-@dataclass(frozen=True)
-class Viewpoint:
-    """The shape of core.mission.ViewpointValue, which is what the engine hands over."""
-
-    cell: tuple[int, int]
-    vwc_pct: float | None
-    mean_gray: float | None = None
-    soil_fraction: float | None = None
-    in_range: bool = True
-    reason: str | None = None
-
-
-@dataclass(frozen=True)
-class Result:
-    """The shape of core.mission.InspectionResult."""
-
-    mission: int | None
-    subfield: str
-    verdict: str
-    mean_vwc_pct: float | None
-    min_vwc_pct: float | None
-    max_vwc_pct: float | None
-    viewpoints: tuple[Viewpoint, ...]
-    sensor_vwc_pct: float | None
-    time_s: float
-    threshold_pct: float = 20.0
-    reason: str | None = None
+def Result(*args: Any, threshold_pct: float | None = 20.0, **kw: Any) -> InspectionResult:
+    """An inspection record as the engine hands it over, judged against 20 % by default."""
+    if len(args) < 10:
+        kw["threshold_pct"] = threshold_pct
+    return InspectionResult(*args, **kw)
 
 
 def reading(
@@ -267,9 +247,9 @@ def test_inspection_with_frames_saved_losslessly_beside_the_database(store: Stor
     m = store.create_mission(["S2"], time=1.0)
     frames = [soil_frame(1), None, soil_frame(3)]
     vps = (
-        Viewpoint((10, 4), 14.0, 106.1, 0.93),
-        Viewpoint((11, 4), None, None, None, True, "no frame"),
-        Viewpoint((12, 5), 16.5, 98.0, 0.71, False),
+        ViewpointValue((10, 4), 14.0, 106.1, 0.93),
+        ViewpointValue((11, 4), None, None, None, True, "no frame"),
+        ViewpointValue((12, 5), 16.5, 98.0, 0.71, False),
     )
     result = Result(m, "S2", "confirmed", 15.25, 14.0, 16.5, vps, 15.3, 2.0, 20.0)
     i = store.add_inspection(result, frames)
@@ -300,7 +280,7 @@ def test_inspection_with_frames_saved_losslessly_beside_the_database(store: Stor
 
 def test_a_rejected_inspection_leaves_no_row_and_no_file(store: Store) -> None:
     orphan = Result(
-        12345, "S1", "false-alarm", 30.0, 29.0, 31.0, (Viewpoint((1, 1), 30.0),), 18.0, 1.0
+        12345, "S1", "false-alarm", 30.0, 29.0, 31.0, (ViewpointValue((1, 1), 30.0),), 18.0, 1.0
     )
     with pytest.raises(ValueError, match="FOREIGN KEY"):
         store.add_inspection(orphan, [soil_frame(0)])  # no mission 12345
@@ -308,7 +288,7 @@ def test_a_rejected_inspection_leaves_no_row_and_no_file(store: Store) -> None:
     frames = store.path.parent / "frames"
     assert not frames.exists() or list(frames.iterdir()) == []
     incomplete = Result(
-        None, "S1", "incomplete", None, None, None, (Viewpoint((1, 1), None),), 18.0, 1.0
+        None, "S1", "incomplete", None, None, None, (ViewpointValue((1, 1), None),), 18.0, 1.0
     )
     with pytest.raises(ValueError, match="frames for"):
         store.add_inspection(incomplete, [None, None])
@@ -320,17 +300,20 @@ def test_a_rejected_inspection_leaves_no_row_and_no_file(store: Store) -> None:
     assert got.mission is None and got.viewpoints[0].frame is None
 
 
-def test_the_engines_own_inspection_result_is_accepted(store: Store) -> None:
-    mission = pytest.importorskip("core.mission", exc_type=ImportError)
+def test_the_record_comes_back_as_it_went_in_with_its_id_and_frames(store: Store) -> None:
+    """One inspection record from engine to store and back: equal field for field, plus the
+    row id and where each frame was saved."""
     m = store.create_mission(["S4"], time=1.0)
-    vp = mission.ViewpointValue((3, 7), 22.0, 101.0, 0.8)
-    result = mission.InspectionResult(
-        m, "S4", "false-alarm", 22.0, 22.0, 22.0, (vp,), 18.5, 9.0, 20.0
-    )
-    store.add_inspection(result, [soil_frame(5)])
+    vps = (ViewpointValue((3, 7), 22.0, 101.0, 0.8), ViewpointValue((4, 7), None, reason="x"))
+    result = InspectionResult(m, "S4", "incomplete", 22.0, 22.0, 22.0, vps, 18.5, 9.0, 20.0, "y")
+    i = store.add_inspection(result, [soil_frame(5), None])
     (got,) = store.inspections()
-    assert (got.subfield, got.verdict, got.sensor_vwc_pct) == ("S4", "false-alarm", 18.5)
-    assert got.viewpoints[0].cell == (3, 7) and got.viewpoints[0].frame is not None
+    frame = store.path.parent / "frames" / got.viewpoints[0].frame.name  # type: ignore[union-attr]
+    assert frame.is_file()
+    expected = replace(
+        result, id=i, viewpoints=(replace(vps[0], frame=frame), replace(vps[1], frame=None))
+    )
+    assert got == expected
 
 
 def test_inspections_since_and_limit_keep_the_newest(store: Store) -> None:
