@@ -7,7 +7,6 @@ import math
 import re
 import sys
 
-import numpy as np
 from rich.console import Console
 
 from console.cli import checked
@@ -20,7 +19,7 @@ from core.errors import PlanError
 from core.grid import Cell, FieldMap
 from core.imageio import read_image
 from core.motion import Rotate, command_to_dict
-from core.planner import Plan, UnreachableError, plan, trace
+from core.planner import Plan, UnreachableError, nearest_navigable, plan, trace
 
 _CELL = re.compile(r"^\s*(-?\d+)\s*,\s*(-?\d+)\s*$")
 _SUBFIELD = re.compile(r"^[sS](\d+)$")
@@ -106,15 +105,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def _nearest_navigable(fmap: FieldMap, cell: Cell) -> Cell | None:
-    free = np.argwhere(fmap.navigable)
-    if len(free) == 0:
-        return None
-    d2 = ((free - np.asarray(cell)) ** 2).sum(axis=1)
-    i = np.lexsort((free[:, 1], free[:, 0], d2))[0]
-    return (int(free[i, 0]), int(free[i, 1]))
-
-
 def robot_start(
     fmap: FieldMap, params: AerialParams, robot_source: str | None
 ) -> tuple[Cell, float, str, Cell | None]:
@@ -139,7 +129,7 @@ def robot_start(
         raise PlanError("no robot marker in the image and no dock on the map: give --from R,C")
     if fmap.navigable[cell]:
         return cell, heading, source, None
-    near = _nearest_navigable(fmap, cell)
+    near = nearest_navigable(fmap.navigable, cell)
     if near is None:
         raise PlanError("no navigable cell on the map")
     return near, heading, source, cell
