@@ -138,7 +138,7 @@ def test_unplug_replug_keeps_the_path():
         twin.replug()
         assert twin.plugged and twin.port == path
         assert os.path.realpath(path) == twin.device  # the same path names the new pty
-        assert wait_for(pong)  # the link reopened `path` and the twin answers on it again
+        wait_for(pong, 5.0, "a PONG through the link reopened on the same path")
         assert link.is_up
     events = [e.what for e in twin.events()]
     assert events.count("rx PING") >= 2
