@@ -157,14 +157,20 @@ def _refine_quad(quad: np.ndarray, points: np.ndarray) -> np.ndarray | None:
     return corners
 
 
+def _side(quad: np.ndarray, i: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """Side `i` of `quad` (corner i to corner i + 1): its start, length, unit direction and
+    the unit normal to its left."""
+    a, b = quad[i], quad[(i + 1) % 4]
+    length = float(np.linalg.norm(b - a))
+    d = (b - a) / length
+    return a, length, d, np.array([-d[1], d[0]])
+
+
 def _fit_sides(quad: np.ndarray, points: np.ndarray, tol_scale: float) -> np.ndarray | None:
     centre = quad.mean(axis=0)
     lines = []
     for i in range(4):
-        a, b = quad[i], quad[(i + 1) % 4]
-        length = float(np.linalg.norm(b - a))
-        d = (b - a) / length
-        n = np.array([-d[1], d[0]])
+        a, length, d, n = _side(quad, i)
         rel = points - a
         t = rel @ d / length
         off = rel @ n
@@ -222,10 +228,7 @@ def _edge_quad(value: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
     outer = offsets <= 0.0
     lines = []
     for i in range(4):
-        a, b = quad[i], quad[(i + 1) % 4]
-        length = float(np.linalg.norm(b - a))
-        d = (b - a) / length
-        n = np.array([-d[1], d[0]])
+        a, length, d, n = _side(quad, i)
         if (centre - a) @ n < 0:
             n = -n  # n points into the field
         t = np.arange(0.05 * length, 0.95 * length, 1.0)
