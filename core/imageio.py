@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from core.errors import InputError
+from core.files import read_user_file
 
 _DECODER_LINE = re.compile(
     r"(Corrupt JPEG data|Premature end of JPEG|Invalid JPEG|Not a JPEG|Bogus |Unsupported "
@@ -86,17 +87,4 @@ def decode_image(data: bytes, name: str) -> np.ndarray:
 def read_image(path: str | Path) -> np.ndarray:
     """A BGR uint8 image from a file; `InputError` naming the file when it cannot be read."""
     p = Path(path)
-    try:
-        if p.exists() and not (p.is_file() or p.is_dir()):
-            # A pipe or a device would block the read or never end.
-            raise InputError(f"{p}: not a regular file, expected an image file")
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such image file") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a directory, not an image file") from None
-    except PermissionError:
-        raise InputError(f"{p}: cannot read the image (permission denied)") from None
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read the image ({exc.strerror or exc})") from None
-    return decode_image(data, str(p))
+    return decode_image(read_user_file(p, "image file"), str(p))

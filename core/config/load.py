@@ -24,6 +24,7 @@ from core.config.sections import (
     StorageConfig,
 )
 from core.errors import ConfigError
+from core.files import read_user_file
 from core.robot import RobotSpec
 from core.sensors import AlarmPolicy, SensorSpec
 
@@ -193,14 +194,7 @@ def load_config(path: str | Path) -> Config:
     `sensors[2].channel`), the value and what was expected.
     """
     p = Path(path).expanduser()
-    try:
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such config file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{p}: is a directory, expected a TOML config file") from None
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the config file ({exc.strerror})") from None
+    data = read_user_file(p, "config file", ConfigError)
     try:
         doc = tomllib.loads(data.decode("utf-8"))
     except UnicodeDecodeError:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
 import re
 import tomllib
 from pathlib import Path
@@ -334,6 +335,9 @@ def test_unreadable_files(tmp_path: Path) -> None:
         load_config(tmp_path / "nope.toml")
     with pytest.raises(ConfigError, match="is a directory"):
         load_config(tmp_path)
+    os.mkfifo(tmp_path / "pipe.toml")
+    with pytest.raises(ConfigError, match="not a regular file"):
+        load_config(tmp_path / "pipe.toml")  # never blocks on the pipe
     bad = tmp_path / "latin1.toml"
     bad.write_bytes('[robot]\nport = "caf\xe9"\n'.encode("latin-1"))
     with pytest.raises(ConfigError, match="not UTF-8"):

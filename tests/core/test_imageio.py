@@ -80,5 +80,6 @@ def test_a_permission_error_at_the_read_is_one_input_error(tmp_path: Path, monke
         raise PermissionError(13, "Permission denied", str(self))
 
     monkeypatch.setattr(Path, "read_bytes", refuse)
-    with pytest.raises(InputError, match=r"f\.jpg: cannot read the image \(permission denied\)"):
+    expected = r"f\.jpg: cannot read the image file \(permission denied\)"
+    with pytest.raises(InputError, match=expected):
         read_image(path)
