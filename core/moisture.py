@@ -31,6 +31,26 @@ CARD_MIN_GRAY = 20.0
 CARD_MAX_GRAY = 245.0
 """A card reading outside these bounds cannot be scaled to its nominal grey."""
 
+OUTLIER_Z = 3.5
+"""Soil pixels further than this many robust standard deviations from the frame's soil grey
+are rejected as not soil (pale straw, glare, dark gravel that the HSV boxes let through)."""
+REGION_DEVIATION = 0.12
+"""A region whose mean grey is this much darker (a partial shadow) or brighter (a sunfleck)
+than the soil's smooth light surface is rejected, or `OUTLIER_Z` times the spread of the
+regions' means when the soil's clods spread them further. Fine grain moves a region's mean
+by a few per cent, a partial shadow by 25 % or more; a wet patch darkens soil by up to about
+12 % and is kept."""
+REGION_FRACTION = 1 / 16
+"""The regional test averages grey over squares of this fraction of the frame's shorter side."""
+HUBER_K = 1.345
+"""Huber's tuning constant (in robust standard deviations): 95 % efficient for Gaussian grain."""
+TILES = (8, 6)
+"""Columns and rows of tiles whose centres give the standard error of the frame's grey."""
+MIN_TILE_SOIL = 0.2
+"""A tile counts when at least this fraction of it is soil."""
+UNCALIBRATED_SD_PCT = 5.0
+"""The curve's error (VWC %, one sd) assumed for a profile without fit statistics."""
+
 # Reasons an estimate could not be made (MoistureEstimate.reason); stable codes for JSON.
 OVEREXPOSED = "overexposed"
 BLANK = "blank"
@@ -44,7 +64,7 @@ class Measurement:
     """What a frame shows before the calibration curve: the soil mask and its grey level."""
 
     mean_gray: float | None
-    """Mean grey over the soil, after normalisation; None when `reason` is set."""
+    """Robust centre (Huber) of the grey over the soil, after normalisation; None with `reason`."""
     soil_fraction: float
     """Fraction of the frame taken as soil (0 when the frame was rejected before masking)."""
     reason: str | None
@@ -55,6 +75,11 @@ class Measurement:
     """The soil mask (uint8 0/255) at the working resolution, when it was computed."""
     scale: int
     """The frame was measured at 1/scale of its size (area-averaged)."""
+    gray_sd: float | None = None
+    """Robust standard deviation of the soil's grey, pixel to pixel (after normalisation)."""
+    gray_se: float | None = None
+    """Standard error of `mean_gray`, from the scatter of its tiles' centres about a smooth
+    light falloff (pixels are correlated, so not gray_sd / sqrt(pixels))."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +95,10 @@ class MoistureEstimate:
     """Why there is no estimate: overexposed, blank, too_little_soil, card_not_uniform, ..."""
     detail: str | None = None
     """One human sentence about the reason or the clamping."""
+    sd_pct: float | None = None
+    """Standard deviation of `vwc_pct` (VWC %): the calibration's leave-one-out error, the
+    frame's grey standard error through the curve's slope and, when clamped, the distance to
+    the calibrated range's end (see `uncertainty`). None when there is no value."""
 
 
 @dataclass(frozen=True)
@@ -160,6 +189,166 @@ def _soil_mask(hsv: np.ndarray, mask: MaskRanges, gain: float) -> np.ndarray:
     return cv2.subtract(soil, excluded)
 
 
+def _hist_median(hist: np.ndarray) -> float:
+    """Median of integer levels from their histogram, interpolated within the middle bin
+    (bin i spans i - 0.5 .. i + 0.5), so it is not stuck on whole grey levels."""
+    cdf = np.cumsum(hist)
+    half = 0.5 * cdf[-1]
+    i = int(np.searchsorted(cdf, half))
+    below = cdf[i - 1] if i > 0 else 0.0
+    return i - 0.5 + float((half - below) / hist[i]) if hist[i] > 0 else float(i)
+
+
+def _hist_spread(hist: np.ndarray, centre: float) -> float:
+    """Robust standard deviation (1.4826 x the median absolute deviation) from a histogram."""
+    dist = np.abs(np.arange(hist.size) - centre)
+    order = np.argsort(dist, kind="stable")
+    cdf = np.cumsum(hist[order])
+    k = int(np.searchsorted(cdf, 0.5 * cdf[-1]))
+    # Levels are whole numbers: a MAD under half a level means quantisation, not no spread.
+    return 1.4826 * max(float(dist[order[k]]), 0.5)
+
+
+def _huber_centre(hist: np.ndarray) -> tuple[float, float]:
+    """(Huber M-estimate of location, robust sd) of the levels counted in `hist`."""
+    levels = np.arange(hist.size, dtype=float)
+    centre = _hist_median(hist)
+    sd = _hist_spread(hist, centre)
+    for _ in range(50):
+        r = np.abs(levels - centre) / sd
+        w = hist * np.minimum(1.0, HUBER_K / np.maximum(r, 1e-12))
+        new = float(np.dot(w, levels) / w.sum())
+        if abs(new - centre) < 1e-6:
+            return new, sd
+        centre = new
+    return centre, sd
+
+
+def _quadratic(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Design matrix of a quadratic surface in x and y: vignetting and a light gradient."""
+    return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1)
+
+
+def _light_trend(cell_mean: np.ndarray, cell_soil: np.ndarray) -> np.ndarray:
+    """The soil's grey as a smooth surface over the cells, fitted robustly.
+
+    Cells more than `REGION_DEVIATION` off the current surface (shadows, sunflecks) do not
+    pull it: start from the median, then fit a quadratic to the cells near it, three times.
+    """
+    rows, cols = cell_mean.shape
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    design = _quadratic((xx - (cols - 1) / 2) / cols, (yy - (rows - 1) / 2) / rows)
+    usable = cell_soil >= 0.25
+    trend = np.full(cell_mean.shape, float(np.median(cell_mean[usable])))
+    for _ in range(3):
+        keep = usable & (np.abs(cell_mean / trend - 1.0) <= REGION_DEVIATION)
+        if keep.sum() < 2 * design.shape[-1]:
+            break
+        coef = _weighted_fit(design[keep], cell_mean[keep], cell_soil[keep])
+        trend = np.maximum(design @ coef, 1.0)
+    return trend
+
+
+def _weighted_fit(design: np.ndarray, values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted least squares by the normal equations (a 6 x 6 solve: well posed here)."""
+    dw = design * weights[:, None]
+    return np.linalg.solve(dw.T @ design, dw.T @ values)
+
+
+def _block_means(image: np.ndarray, cells: tuple[int, int]) -> np.ndarray:
+    """Means over a grid of `cells` (cols, rows) equal blocks; a remainder strip is left out.
+
+    Whole blocks keep OpenCV on its fast integer-factor area path (several times faster).
+    """
+    cols, rows = cells
+    bw, bh = image.shape[1] // cols, image.shape[0] // rows
+    return cv2.resize(image[: bh * rows, : bw * cols], cells, interpolation=cv2.INTER_AREA)
+
+
+def _upper_spread(values: np.ndarray) -> float:
+    """A robust sd from the upper half only: (q75 - q50) / 0.674.
+
+    Shadows darken; they pull the lower half, never the upper one, so a shadow over a quarter
+    of the frame cannot inflate the spread until it hides itself.
+    """
+    if values.size < 8:
+        return 0.0
+    q50, q75 = np.percentile(values, [50, 75])
+    return float(q75 - q50) / 0.674
+
+
+def _reject_outliers(gray: np.ndarray, mask: np.ndarray, edge_px: int) -> np.ndarray:
+    """The HSV mask less what is too far from the frame's soil grey to be lit soil.
+
+    A regional test for soft, partial shadows (their pixels each look like dark soil, their
+    neighbourhood does not): the soil's grey is averaged over squares of `REGION_FRACTION`
+    of the frame, followed as a smooth surface (`_light_trend`: vignetting, a light
+    gradient), and squares too far off it are rejected, with a half-square margin for the
+    penumbra. A pixel test for what the HSV boxes let through (pale straw, glare, dark
+    gravel): pixels beyond `OUTLIER_Z` robust sd of the soil's grey, grown by `edge_px`.
+    """
+    h, w = gray.shape
+    # Squares of about REGION_FRACTION of the shorter side, measured on half-square cells.
+    half = max(2, round(min(h, w) * REGION_FRACTION / 2))
+    cells = (max(4, w // half), max(4, h // half))
+    # On uint8: a cell mean rounded to a whole level is 0.5 % of the soil's grey, far inside
+    # REGION_DEVIATION, and OpenCV averages bytes several times faster than floats.
+    cell_soil = _block_means(mask, cells).astype(np.float32) * np.float32(1 / 255)
+    cell_sum = _block_means(cv2.bitwise_and(gray, mask), cells).astype(np.float32)
+    # Each square is 2 x 2 cells: a box filter over the cells gives squares at every cell.
+    sq_soil = cv2.boxFilter(cell_soil, -1, (2, 2), borderType=cv2.BORDER_REPLICATE)
+    sq_sum = cv2.boxFilter(cell_sum, -1, (2, 2), borderType=cv2.BORDER_REPLICATE)
+    usable = sq_soil >= 0.25
+    region = np.zeros(cell_soil.shape, np.uint8)
+    if usable.any():
+        local = sq_sum / np.maximum(sq_soil, 1e-6)
+        ratio = local / _light_trend(local, sq_soil)
+        margin = max(REGION_DEVIATION, OUTLIER_Z * _upper_spread(ratio[usable]))
+        region[usable & (np.abs(ratio - 1.0) > margin)] = 255
+        region = cv2.dilate(region, np.ones((3, 3), np.uint8))
+    cw, ch = w // cells[0] * cells[0], h // cells[1] * cells[1]
+    region_px = cv2.resize(region, (cw, ch), interpolation=cv2.INTER_NEAREST)
+    region_px = cv2.copyMakeBorder(region_px, 0, h - ch, 0, w - cw, cv2.BORDER_REPLICATE)
+    hist = cv2.calcHist([gray], [0], mask, [256], [0, 256]).ravel()
+    centre = _hist_median(hist)
+    sd = _hist_spread(hist, centre)
+    lo, hi = math.ceil(centre - OUTLIER_Z * sd), math.floor(centre + OUTLIER_Z * sd)
+    far = cv2.bitwise_not(cv2.inRange(gray, max(lo, 0), min(hi, 255)))
+    if edge_px > 0:
+        far = cv2.dilate(far, np.ones((2 * edge_px + 1,) * 2, np.uint8))
+    return cv2.subtract(mask, cv2.bitwise_or(far, region_px))
+
+
+def _centre_se(levels: np.ndarray, mask: np.ndarray, gray_sd: float) -> float:
+    """Standard error of the soil's grey centre, from tiles of the frame.
+
+    Neighbouring pixels share grains and clumps, so the pixel count overstates what a frame
+    knows. Each tile's soil mean is one sample; a smooth surface (quadratic in x and y) is
+    taken out first, because vignetting and a light gradient are the same in every frame of
+    the camera (the calibration absorbs them) and are not an error of this one.
+    """
+    cols, rows = TILES
+    soil = _block_means((mask > 0).astype(np.float32), TILES)
+    total = _block_means(cv2.bitwise_and(levels, mask).astype(np.float32), TILES)
+    use = soil >= MIN_TILE_SOIL
+    n = int(use.sum())
+    if n < 2:
+        return gray_sd
+    means = total[use] / soil[use]
+    weights = soil[use].astype(float)
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    x = (xx[use] - (cols - 1) / 2) / cols
+    y = (yy[use] - (rows - 1) / 2) / rows
+    design = _quadratic(x, y)
+    if n < 2 * design.shape[1]:
+        design = design[:, :1]
+    resid = means - design @ _weighted_fit(design, means, weights)
+    dof = n - design.shape[1]
+    var = float(np.sum(weights * resid**2) / np.sum(weights)) * n / dof
+    n_eff = float(weights.sum() ** 2 / np.sum(weights**2))
+    return math.sqrt(var / n_eff)
+
+
 def _card_gain(gray: np.ndarray, profile: Profile) -> tuple[float | None, str | None, str | None]:
     """(gain, reason, detail): the factor that makes the card read its nominal grey."""
     h, w = gray.shape
@@ -193,7 +382,10 @@ def _lightness_gray(frame: np.ndarray) -> np.ndarray:
 def measure(
     frame_bgr: np.ndarray, profile: Profile, *, max_work_pixels: int | None = WORK_PIXELS
 ) -> Measurement:
-    """Steps 2 and 3 of the paper and the grey mean of step 4: mask, normalise, average.
+    """Steps 2 and 3 of the paper and the grey level of step 4: mask, normalise, centre.
+
+    The mask is the HSV boxes less the grey outliers (`_reject_outliers`); the grey level is
+    a Huber M-estimate over it, with its spread and standard error.
 
     `max_work_pixels=None` measures at full resolution.
     """
@@ -224,6 +416,8 @@ def measure(
         h, w = gray.shape
         x0, y0, x1, y1 = _rect_px(profile.card_rect, w, h)
         mask[y0:y1, x0:x1] = 0
+    if cv2.countNonZero(mask):
+        mask = _reject_outliers(gray, mask, profile.mask.edge_px)
     soil = cv2.countNonZero(mask)
     fraction = soil / total
     if soil == 0 or fraction < profile.min_soil_fraction:
@@ -238,8 +432,12 @@ def measure(
             scale,
         )
     levels = _lightness_gray(frame) if profile.normalization == "lightness" else gray
-    mean_gray = float(cv2.mean(levels, mask)[0]) * gain
-    return Measurement(mean_gray, fraction, None, None, gain, mask, scale)
+    hist = cv2.calcHist([levels], [0], mask, [256], [0, 256]).ravel()
+    centre, spread = _huber_centre(hist)
+    se = _centre_se(levels, mask, spread)
+    return Measurement(
+        centre * gain, fraction, None, None, gain, mask, scale, spread * gain, se * gain
+    )
 
 
 def vwc_from_gray(gray: float, profile: Profile) -> tuple[float, bool]:
@@ -249,6 +447,24 @@ def vwc_from_gray(gray: float, profile: Profile) -> tuple[float, bool]:
     g = min(max(gray, lo), hi)
     vwc = float(np.polyval(profile.coefficients, g))
     return min(max(vwc, 0.0), 100.0), in_range
+
+
+def uncertainty(gray: float, gray_se: float, profile: Profile) -> float:
+    """Standard deviation (VWC %) of the curve's value at `gray`, whose error is `gray_se`.
+
+    Three independent parts, added as variances: the calibration's leave-one-out error (what
+    the curve misses on photos it was not fitted to; `UNCALIBRATED_SD_PCT` without fit
+    statistics), the frame's own grey error through the curve's slope, and, when the grey is
+    outside the calibrated range, how far the clamped value may be from the truth (the
+    curve's slope at the range's end times the distance to it).
+    """
+    cal = profile.stats.loo_rmse if profile.stats is not None else UNCALIBRATED_SD_PCT
+    lo, hi = profile.gray_range
+    g = min(max(gray, lo), hi)
+    slope = abs(float(np.polyval(np.polyder(np.asarray(profile.coefficients, float)), g)))
+    frame = slope * gray_se
+    clamp = slope * (abs(gray - g))
+    return math.sqrt(cal * cal + frame * frame + clamp * clamp)
 
 
 def estimate(
@@ -271,7 +487,8 @@ def estimate(
             f"grey {m.mean_gray:.1f} is {side} the calibrated {lo:g}..{hi:g};"
             f" clamped to {min(max(m.mean_gray, lo), hi):g}"
         )
-    return MoistureEstimate(vwc, m.mean_gray, m.soil_fraction, in_range, None, detail)
+    sd = uncertainty(m.mean_gray, m.gray_se or 0.0, profile)
+    return MoistureEstimate(vwc, m.mean_gray, m.soil_fraction, in_range, None, detail, sd)
 
 
 def combine(estimates: Iterable[MoistureEstimate]) -> CombinedReading | None:

@@ -60,7 +60,13 @@ class FitStats:
     n: int
     mse: float
     loo_mse: float
+    """Leave-one-out mean squared error (VWC %²): the honest error on new photos."""
     r2: float
+
+    @property
+    def loo_rmse(self) -> float:
+        """Square root of `loo_mse`, VWC %: one standard deviation of the curve's error."""
+        return math.sqrt(self.loo_mse)
 
 
 @dataclass(frozen=True)
