@@ -54,6 +54,10 @@ class SensorSpec:
     """Where the sensor is buried, (x, y) in field mm; the map checks it lies in `subfield`."""
     name: str | None = None
     """A name for the sensor's subfield (`"north bed"`), shown beside its id."""
+    sigma_pct: float = 2.0
+    """One standard deviation of this sensor's VWC reading (% VWC): how far a reading may be
+    from the soil's true VWC at the sensor (its calibration, its contact with the soil).
+    Carried onto each reading as `sd_pct`, so a moisture map can weight it."""
 
 
 @dataclass(frozen=True)
@@ -157,6 +161,8 @@ class SensorReading:
     time_s: float
     supply_v: float | None = None
     rssi_dbm: float | None = None
+    sd_pct: float | None = None
+    """Standard deviation of `vwc_pct` (the spec's `sigma_pct`); None when there is no VWC."""
 
 
 def convert(sample: SensorSample, spec: SensorSpec) -> SensorReading:
@@ -181,6 +187,7 @@ def convert(sample: SensorSample, spec: SensorSpec) -> SensorReading:
         time_s=sample.time_s,
         supply_v=sample.supply_v,
         rssi_dbm=sample.rssi_dbm,
+        sd_pct=spec.sigma_pct if ok else None,
     )
 
 

@@ -104,6 +104,9 @@ CHECKS: Mapping[str, Check] = {
     "sensors.min_plausible_v": non_negative,
     "sensors.max_plausible_v": positive,
     "sensors.name": _non_empty,
+    "sensors.sigma_pct": lambda v: (
+        None if 0 < v <= 100 else "a standard deviation in % VWC, in (0, 100]"
+    ),
     "alarm.threshold_pct": percent,
     "alarm.hysteresis_pct": non_negative,
     "alarm.debounce": at_least_one,

@@ -134,6 +134,13 @@ def test_every_value_is_read_into_its_field(tmp_path: Path) -> None:
     assert c.service.max_clients == 8
 
 
+def test_sensor_sigma_defaults_to_two_and_is_read_per_sensor(tmp_path: Path) -> None:
+    doc = with_()
+    doc["sensors"][1]["sigma_pct"] = 3.5
+    c = load_config(write(tmp_path, doc))
+    assert [s.sigma_pct for s in c.sensors][:3] == [2.0, 3.5, 2.0]
+
+
 def test_config_is_frozen(tmp_path: Path) -> None:
     c = load_config(write(tmp_path, MINIMAL))
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -252,6 +259,9 @@ def test_wrong_values_name_key_value_and_expectation(
         (2, {"table": [[4.0, 0.0], [2.0, "wet"]]}, "sensors[2].table[1][1]", '"wet"', "a number"),
         (0, {"wet_v": 4.2}, "sensors[0].wet_v", "4.2", "different from dry_v (4.2 V)"),
         (0, {"max_plausible_v": 0.1}, "sensors[0].max_plausible_v", "0.1", "more than min"),
+        (1, {"sigma_pct": 0}, "sensors[1].sigma_pct", "0", "a standard deviation in % VWC"),
+        (1, {"sigma_pct": -2.0}, "sensors[1].sigma_pct", "-2.0", "in (0, 100]"),
+        (1, {"sigma_pct": "2"}, "sensors[1].sigma_pct", '"2"', "a number"),
         (1, {"subfield": "S1"}, "sensors[1].subfield", '"S1"', "sensors[0]"),
         (
             1,

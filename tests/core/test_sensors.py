@@ -104,6 +104,15 @@ def test_convert_from_counts_uses_the_specs_adc() -> None:
     assert (r.state, r.subfield, r.time_s, r.supply_v, r.rssi_dbm) == ("ok", "S1", 10.0, 3.3, -60)
 
 
+def test_a_reading_carries_its_specs_sd_and_a_fault_none() -> None:
+    assert SensorSpec(subfield="S", node="n").sigma_pct == 2.0
+    spec = SensorSpec(subfield="S1", node="n", sigma_pct=3.5)
+    ok = convert(SensorSample("n", "AD1", None, 0.48, 1.0), spec)
+    assert ok.state == "ok" and ok.sd_pct == 3.5
+    fault = convert(SensorSample("n", "AD1", None, 0.0, 1.0), spec)
+    assert fault.state == "fault" and fault.sd_pct is None
+
+
 def test_convert_from_volts_when_no_counts() -> None:
     r = convert(SensorSample("S1", "AD1", None, 0.48, 1.0), SPEC)
     assert r.pin_v == 0.48 and r.sensor_v == pytest.approx(2.0)
