@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -229,6 +230,15 @@ def _quadratic(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=-1)
 
 
+@functools.lru_cache(maxsize=8)
+def _cell_design(rows: int, cols: int) -> np.ndarray:
+    """The quadratic design over a grid of cells (cached: one grid per working size)."""
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    design = _quadratic((xx - (cols - 1) / 2) / cols, (yy - (rows - 1) / 2) / rows)
+    design.setflags(write=False)
+    return design
+
+
 def _light_trend(cell_mean: np.ndarray, cell_soil: np.ndarray) -> np.ndarray:
     """The soil's grey as a smooth surface over the cells, fitted robustly.
 
@@ -236,8 +246,7 @@ def _light_trend(cell_mean: np.ndarray, cell_soil: np.ndarray) -> np.ndarray:
     pull it: start from the median, then fit a quadratic to the cells near it, three times.
     """
     rows, cols = cell_mean.shape
-    yy, xx = np.mgrid[0:rows, 0:cols]
-    design = _quadratic((xx - (cols - 1) / 2) / cols, (yy - (rows - 1) / 2) / rows)
+    design = _cell_design(rows, cols)
     usable = cell_soil >= 0.25
     trend = np.full(cell_mean.shape, float(np.median(cell_mean[usable])))
     for _ in range(3):
@@ -299,24 +308,25 @@ def _reject_outliers(gray: np.ndarray, mask: np.ndarray, edge_px: int) -> np.nda
     sq_soil = cv2.boxFilter(cell_soil, -1, (2, 2), borderType=cv2.BORDER_REPLICATE)
     sq_sum = cv2.boxFilter(cell_sum, -1, (2, 2), borderType=cv2.BORDER_REPLICATE)
     usable = sq_soil >= 0.25
-    region = np.zeros(cell_soil.shape, np.uint8)
+    # Masks of what is kept (255): eroding a keep-mask grows what it rejects.
+    keep_cells = np.full(cell_soil.shape, 255, np.uint8)
     if usable.any():
         local = sq_sum / np.maximum(sq_soil, 1e-6)
         ratio = local / _light_trend(local, sq_soil)
         margin = max(REGION_DEVIATION, OUTLIER_Z * _upper_spread(ratio[usable]))
-        region[usable & (np.abs(ratio - 1.0) > margin)] = 255
-        region = cv2.dilate(region, np.ones((3, 3), np.uint8))
+        keep_cells[usable & (np.abs(ratio - 1.0) > margin)] = 0
+        keep_cells = cv2.erode(keep_cells, np.ones((3, 3), np.uint8))
     cw, ch = w // cells[0] * cells[0], h // cells[1] * cells[1]
-    region_px = cv2.resize(region, (cw, ch), interpolation=cv2.INTER_NEAREST)
-    region_px = cv2.copyMakeBorder(region_px, 0, h - ch, 0, w - cw, cv2.BORDER_REPLICATE)
+    keep_region = cv2.resize(keep_cells, (cw, ch), interpolation=cv2.INTER_NEAREST)
+    keep_region = cv2.copyMakeBorder(keep_region, 0, h - ch, 0, w - cw, cv2.BORDER_REPLICATE)
     hist = cv2.calcHist([gray], [0], mask, [256], [0, 256]).ravel()
     centre = _hist_median(hist)
     sd = _hist_spread(hist, centre)
     lo, hi = math.ceil(centre - OUTLIER_Z * sd), math.floor(centre + OUTLIER_Z * sd)
-    far = cv2.bitwise_not(cv2.inRange(gray, max(lo, 0), min(hi, 255)))
+    keep_px = cv2.inRange(gray, max(lo, 0), min(hi, 255))
     if edge_px > 0:
-        far = cv2.dilate(far, np.ones((2 * edge_px + 1,) * 2, np.uint8))
-    return cv2.subtract(mask, cv2.bitwise_or(far, region_px))
+        keep_px = cv2.erode(keep_px, np.ones((2 * edge_px + 1,) * 2, np.uint8))
+    return cv2.bitwise_and(cv2.bitwise_and(mask, keep_px), keep_region)
 
 
 def _centre_se(levels: np.ndarray, mask: np.ndarray, gray_sd: float) -> float:

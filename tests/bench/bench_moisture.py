@@ -92,8 +92,11 @@ def test_moisture_estimate_speed(size: tuple[int, int]) -> None:
     )
     # Same answer as the plain steps (the margin at mask edges moves it a little) ...
     assert e.vwc_pct == pytest.approx(r, abs=1.5)
-    # ... no slower than them, and near the target. The idle machine meets it with room to
-    # spare (docs/moisture.md); under a load average of 8 on its 2 cores every figure here
-    # triples, the reference's too, so the target is asserted with that allowance.
-    assert ours < 1.5 * ref
+    # ... at most 2.5 times their time, and near the target. `estimate` does more than the
+    # plain steps since issue 12 (the grey-outlier tests, the Huber centre, the tile standard
+    # error: about twice the reference's time at 640 x 480, still under it at 1920 x 1080).
+    # The idle machine meets the target (docs/moisture.md); under a load average of 8 on its
+    # 2 cores every figure here triples, the reference's too, so the target is asserted with
+    # that allowance.
+    assert ours < 2.5 * ref
     assert ours < 3.0 * target
