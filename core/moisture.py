@@ -259,9 +259,10 @@ def _light_trend(cell_mean: np.ndarray, cell_soil: np.ndarray) -> np.ndarray:
 
 
 def _weighted_fit(design: np.ndarray, values: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Weighted least squares by the normal equations (a 6 x 6 solve: well posed here)."""
+    """Weighted least squares by the normal equations (6 x 6); lstsq, because soil seen in a
+    single row or column of cells leaves them singular."""
     dw = design * weights[:, None]
-    return np.linalg.solve(dw.T @ design, dw.T @ values)
+    return np.linalg.lstsq(dw.T @ design, dw.T @ values, rcond=None)[0]
 
 
 def _block_means(image: np.ndarray, cells: tuple[int, int]) -> np.ndarray:

@@ -263,6 +263,17 @@ def test_a_frame_with_little_soil_states_a_wider_sd() -> None:
     assert crowded.sd_pct > open_soil.sd_pct
 
 
+def test_soil_in_a_single_strip_still_gets_a_value_and_an_sd() -> None:
+    # Soil in two rows of tiles only: y and y^2 are collinear there, the quadratic light
+    # surface is underdetermined, and the value and its sd must still be sound.
+    frame = render_soil(30.0, seed=6).frame.copy()
+    frame[:200] = (40, 160, 60)
+    frame[280:] = (40, 160, 60)
+    e = estimate(frame, replace(default_profile(), min_soil_fraction=0.1))
+    assert e.vwc_pct is not None and e.sd_pct is not None
+    assert e.vwc_pct == pytest.approx(30.0, abs=5.0)
+
+
 def test_the_independent_generator_follows_table2() -> None:
     # Its soil's grey is set from the VWC by the paper's curve: 109 at 10 %, 98 at 51 %.
     assert gray_for_vwc(10.0) == pytest.approx(109.0, abs=0.3)
