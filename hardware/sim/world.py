@@ -48,6 +48,22 @@ class Patch:
     delta_pct: float
 
 
+@dataclass(frozen=True)
+class _NaturalPatch:
+    """A dry spot of the soil itself (sand, a blocked dripper): it dries `dry_pct_per_h`
+    faster than its subfield since `since_s`, down to `max_depth_pct`; water evens it again."""
+
+    patch: Patch
+    subfield: str
+    since_s: float
+    dry_pct_per_h: float
+    max_depth_pct: float
+
+    def delta_at(self, t: float) -> float:
+        extra = self.dry_pct_per_h * max(0.0, t - self.since_s) / 3600.0
+        return max(-self.max_depth_pct, self.patch.delta_pct - extra)
+
+
 @dataclass
 class _Level:
     """One subfield's moisture level: `vwc_pct` at `since_s`, drying at `dry_pct_per_h`."""
@@ -105,6 +121,9 @@ class SimWorld:
         aerial_size: tuple[int, int] = (960, 720),
         battery_v: float = 12.0,
         slip: float = 0.0,
+        patches_per_subfield: int = 0,
+        patch_depth_pct: float = 8.0,
+        patch_dry_pct_per_h: float = 0.0,
     ) -> None:
         self.config = config or Config.simulated()
         self.clock: Clock = clock or ScaledClock(speed)
@@ -159,6 +178,9 @@ class SimWorld:
             sid: _Level(float(initial_vwc_pct), now, float(dry_pct_per_h)) for sid in self._label_of
         }
         self._patches: list[Patch] = []
+        self._natural = self._natural_patches(
+            patches_per_subfield, patch_depth_pct, patch_dry_pct_per_h, now
+        )
         self._failed: set[str] = set()
         self._obstacles: list[tuple[float, float, float]] = []
         specs = {s.subfield: s for s in self.config.sensors}
@@ -271,7 +293,7 @@ class SimWorld:
         r, c = int(y_mm // RASTER_MM), int(x_mm // RASTER_MM)
         with self._lock:
             v = self._levels[sid].at(t, self.floor_pct) + float(self._pattern[r, c])
-            for p in self._patches:
+            for p in self._patches_at(t):
                 d2 = (x_mm - p.x_mm) ** 2 + (y_mm - p.y_mm) ** 2
                 v += p.delta_pct * math.exp(-d2 / (2 * p.radius_mm**2))
         return float(min(100.0, max(0.0, v)))
@@ -284,14 +306,31 @@ class SimWorld:
             for sid, label in self._label_of.items():
                 inside = self._labels == label
                 out[inside] = self._levels[sid].at(t, self.floor_pct) + self._pattern[inside]
-            if self._patches:
+            patches = self._patches_at(t)
+            if patches:
                 ys, xs = np.mgrid[0 : out.shape[0], 0 : out.shape[1]]
                 xs = (xs + 0.5) * RASTER_MM
                 ys = (ys + 0.5) * RASTER_MM
-                for p in self._patches:
+                for p in patches:
                     d2 = (xs - p.x_mm) ** 2 + (ys - p.y_mm) ** 2
                     out += (p.delta_pct * np.exp(-d2 / (2 * p.radius_mm**2))).astype(np.float32)
         return np.clip(out, 0.0, 100.0)
+
+    def truth_per_cell(self, fmap: FieldMap, t: float | None = None) -> np.ndarray:
+        """True VWC % per cell of `fmap` (for tests): the mean of the raster's soil pixels
+        whose centres fall in the cell, NaN where the map has no soil or the truth none."""
+        raster = self.moisture_raster(t).astype(np.float64)
+        rows, cols = fmap.shape
+        ri = np.minimum(((np.arange(raster.shape[0]) + 0.5) * RASTER_MM // fmap.cell_mm), rows - 1)
+        ci = np.minimum(((np.arange(raster.shape[1]) + 0.5) * RASTER_MM // fmap.cell_mm), cols - 1)
+        cell = (ri.astype(int)[:, None] * cols + ci.astype(int)[None, :]).ravel()
+        ok = np.isfinite(raster).ravel()
+        sums = np.bincount(cell[ok], raster.ravel()[ok], rows * cols)
+        counts = np.bincount(cell[ok], minlength=rows * cols)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = (sums / counts).reshape(rows, cols)
+        soil = np.zeros((rows, cols), bool) if fmap.soil is None else fmap.soil > 0
+        return np.where(soil & (counts.reshape(rows, cols) > 0), out, np.nan)
 
     def subfield_mean(self, subfield: str, t: float | None = None) -> float:
         """Mean true VWC % over the subfield's soil."""
@@ -328,13 +367,61 @@ class SimWorld:
             self._set(sid, self.level(sid), dry_pct_per_h)
 
     def irrigate(self, subfield: str, amount_pct: float) -> None:
-        """Water one subfield: its level rises by `amount_pct`."""
+        """Water one subfield: its level rises by `amount_pct` and its dry spots even out
+        to their first depth (they start drying ahead of the soil around them again)."""
         self._set(subfield, self.level(subfield) + amount_pct)
+        now = self.clock.now()
+        with self._lock:
+            self._natural = [
+                dataclasses.replace(n, since_s=now) if n.subfield == subfield else n
+                for n in self._natural
+            ]
 
     def rain(self, amount_pct: float) -> None:
         """Rain on the whole field: every level rises by `amount_pct`."""
         for sid in list(self._levels):
             self.irrigate(sid, amount_pct)
+
+    @property
+    def natural_patches(self) -> tuple[Patch, ...]:
+        """The soil's own dry spots as they are now (not those added by `add_patch`)."""
+        now = self.clock.now()
+        with self._lock:
+            return tuple(
+                dataclasses.replace(n.patch, delta_pct=n.delta_at(now)) for n in self._natural
+            )
+
+    def _patches_at(self, t: float) -> list[Patch]:
+        """Every patch at time `t` (call with the lock held)."""
+        natural = [dataclasses.replace(n.patch, delta_pct=n.delta_at(t)) for n in self._natural]
+        return self._patches + natural
+
+    def _natural_patches(
+        self, per_subfield: int, depth_pct: float, dry_pct_per_h: float, now: float
+    ) -> list[_NaturalPatch]:
+        """Dry spots drawn inside each subfield, clear of its sensor, so it cannot see them."""
+        if per_subfield <= 0:
+            return []
+        # Their own generator: the pattern and the sensors' noise stay as without patches.
+        rng = np.random.default_rng([self.seed, 12])
+        out = []
+        for sid, label in self._label_of.items():
+            ys, xs = np.nonzero(self._labels == label)
+            sx, sy = self.sensor_mm[sid]
+            placed = 0
+            for _ in range(200 * per_subfield):
+                if placed == per_subfield:
+                    break
+                i = int(rng.integers(len(xs)))
+                x, y = (xs[i] + 0.5) * RASTER_MM, (ys[i] + 0.5) * RASTER_MM
+                radius = float(rng.uniform(60.0, 120.0))
+                if math.hypot(x - sx, y - sy) < 3.0 * radius:
+                    continue  # felt at the sensor by < 1.2 % of its depth: a spot it misses
+                depth = float(rng.uniform(0.5, 1.0)) * depth_pct
+                patch = Patch(float(x), float(y), radius, -depth)
+                out.append(_NaturalPatch(patch, sid, now, dry_pct_per_h, 2.5 * depth_pct))
+                placed += 1
+        return out
 
     def add_patch(self, patch: Patch) -> None:
         with self._lock:

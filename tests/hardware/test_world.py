@@ -314,3 +314,57 @@ def test_the_robot_docks_on_the_path_with_its_whole_footprint(still_world: SimWo
     truth, dock = still_world.truth, still_world.dock_pose
     clear = truth.clearance_mm(np.array([[dock.x_mm, dock.y_mm]]), overhang_mm=truth.tape_mm)
     assert clear[0] >= truth.robot_mm / 2
+
+
+# -- the moisture field's own dry patches (issue 12) ----------------------------------------------
+
+
+def test_natural_dry_patches_the_sensor_misses_dry_and_even_out() -> None:
+    clock = ManualClock()
+    plain = SimWorld(clock=clock, seed=5, initial_vwc_pct=30.0, dry_pct_per_h=0.0)
+    world = SimWorld(
+        clock=clock,
+        seed=5,
+        initial_vwc_pct=30.0,
+        dry_pct_per_h=0.0,
+        patches_per_subfield=2,
+        patch_depth_pct=8.0,
+        patch_dry_pct_per_h=1.0,
+    )
+    patches = world.natural_patches
+    assert len(patches) == 2 * len(world.subfields)
+    # Clear of every sensor: each reads within a tenth or two of what it would without them.
+    for sid in world.subfields:
+        assert world.sensor_vwc(sid) == pytest.approx(plain.sensor_vwc(sid), abs=0.25)
+    # ... yet the soil at each patch's centre is drier by its depth (the rest of the pattern
+    # is the same: the patches have their own random numbers).
+    for p in patches:
+        assert -8.0 <= p.delta_pct <= -4.0
+        here = world.moisture_at(p.x_mm, p.y_mm)
+        there = plain.moisture_at(p.x_mm, p.y_mm)
+        assert here is not None and there is not None
+        assert there - here >= -p.delta_pct - 0.5
+    # They dry faster than the soil around them, then water evens them out again.
+    clock.advance(5 * 3600.0)
+    deeper = world.natural_patches
+    assert [d.delta_pct for d in deeper] == pytest.approx([p.delta_pct - 5.0 for p in patches])
+    world.irrigate("S1", 0.0)
+    s1 = [k for k, p in enumerate(patches) if world._label_at(p.x_mm, p.y_mm) == 1]
+    after = world.natural_patches
+    assert [after[k].delta_pct for k in s1] == pytest.approx([patches[k].delta_pct for k in s1])
+
+
+def test_truth_per_cell_is_the_raster_averaged_over_each_soil_cell(still_world: SimWorld) -> None:
+    fmap = still_world.field_map
+    truth = still_world.truth_per_cell(fmap)
+    raster = still_world.moisture_raster()
+    assert truth.shape == fmap.shape
+    assert fmap.soil is not None
+    assert np.isnan(truth[fmap.soil == 0]).all()
+    k = int(fmap.cell_mm // RASTER_MM)
+    checked = 0
+    for r, c in np.argwhere(np.isfinite(truth))[::13]:
+        block = raster[r * k : (r + 1) * k, c * k : (c + 1) * k]
+        assert truth[r, c] == pytest.approx(float(np.nanmean(block)), abs=1e-4)
+        checked += 1
+    assert checked > 40 and np.isfinite(truth[fmap.soil > 0]).mean() > 0.95
