@@ -18,7 +18,7 @@ from core.checks import at_least_one, non_negative, require
 from core.grid import FieldMap
 
 _SQRT3 = math.sqrt(3.0)
-_CHUNK = 4096  # prediction rows per block: a few MB of cross-covariance at a time
+_CHUNK = 1024  # prediction rows at a time: the cross-covariance stays near the cache (1.4x)
 
 
 @dataclass(frozen=True)
@@ -82,6 +82,7 @@ class _Block:
     k_inv: np.ndarray  # (n, n) inverse of the samples' covariance (noise included)
     alpha: np.ndarray  # (n,) K^-1 (y - mean)
     u: np.ndarray  # (n,) K^-1 1
+    stacked: np.ndarray  # (n, n + 2) [K^-1 | alpha | u], what prediction multiplies by
 
 
 @dataclass(frozen=True)
@@ -270,8 +271,7 @@ def condition(
         solved[k] = (xy, y, k_inv, u)
     mean = ones_k_y / precision
     blocks = {
-        k: _Block(xy_mm=xy, k_inv=k_inv, alpha=k_inv @ (y - mean), u=u)
-        for k, (xy, y, k_inv, u) in solved.items()
+        k: _block(xy, k_inv, k_inv @ (y - mean), u) for k, (xy, y, k_inv, u) in solved.items()
     }
     return MapState(
         labels=labels,
@@ -286,9 +286,30 @@ def condition(
     )
 
 
+def _block(xy: np.ndarray, k_inv: np.ndarray, alpha: np.ndarray, u: np.ndarray) -> _Block:
+    stacked = np.ascontiguousarray(np.hstack([k_inv, alpha[:, None], u[:, None]]))
+    return _Block(xy_mm=xy, k_inv=k_inv, alpha=alpha, u=u, stacked=stacked)
+
+
 def _prior_cov(a: np.ndarray, b: np.ndarray, p: GPParams) -> np.ndarray:
-    """Prior covariance between points of one subfield (zero across subfields, by the model)."""
-    return p.sill_pct2 * matern32(distances_mm(a, b), p.range_mm) + p.between_pct2
+    """Prior covariance between points of one subfield (zero across subfields, by the model).
+
+    `sill * matern32(d / range) + between`, written in place: on 40,000 x 500 points the
+    temporaries of the plain expression cost more than the arithmetic.
+    """
+    out = a @ b.T
+    out *= -2.0
+    out += (a * a).sum(1)[:, None]
+    out += (b * b).sum(1)[None, :]
+    np.maximum(out, 0.0, out=out)
+    np.sqrt(out, out=out)
+    out *= _SQRT3 / p.range_mm
+    decay = np.exp(-out)
+    out += 1.0
+    out *= decay
+    out *= p.sill_pct2
+    out += p.between_pct2
+    return out
 
 
 def _spd_inverse(cov: np.ndarray) -> np.ndarray:
@@ -309,9 +330,14 @@ def predict(state: MapState, label: int, xy_mm: np.ndarray) -> tuple[np.ndarray,
     for lo in range(0, len(xy_mm), _CHUNK):
         part = slice(lo, lo + _CHUNK)
         cross = _prior_cov(xy_mm[part], block.xy_mm, p)
-        mean[part] += cross @ block.alpha
-        q = 1.0 - cross @ block.u
-        explained = np.einsum("ij,ij->i", cross @ block.k_inv, cross)
+        # One BLAS call for the weights, the mean's correction and the variance's solve.
+        prod = cross @ block.stacked
+        n = len(block.alpha)
+        mean[part] += prod[:, n]
+        q = 1.0 - prod[:, n + 1]
+        prod_k = prod[:, :n]
+        prod_k *= cross
+        explained = prod_k.sum(1)
         var[part] += q * q / state.precision_of_mean - explained - 1.0 / state.precision_of_mean
     return mean, np.maximum(var, 0.0)
 
