@@ -2,7 +2,8 @@
 
 Each simulated day: a world with its own seed and patchiness, subfield levels drawn apart
 (beds watered differently), a few hours of drying, then one reading per sensor and one
-inspection of every subfield (three viewpoints; the camera's sample is the world's true
+inspection of every subfield (three viewpoints; one subfield after another, the chosen
+ones on the map of every sample taken so far; the camera's sample is the world's true
 mean VWC of the soil in view plus Gaussian noise of CAMERA_SD). Methods, every baseline
 written here from its textbook definition: the nearest sensor's value (today's product),
 inverse distance weighting (Shepard, power 2) of the sensors alone (FarmBot's layer) and of
@@ -106,10 +107,11 @@ def day(
             return None
         return Sample(point[0], point[1], vwc + rng.normal(0, CAMERA_SD), CAMERA_SD, t)
 
-    before = build_map(fmap, sensors, t)
     fixed, chosen = [], []
     for sub in fmap.subfields:
         fixed += [v for c in choose_viewpoints(sub, views) if (v := view(sub.id, c))]
+        # The inspections follow each other: each is chosen on the map of all samples so far.
+        before = build_map(fmap, sensors + chosen, t)
         picks = choose_viewpoints_by_variance(
             before.state,
             sub.id,
@@ -206,18 +208,18 @@ def test_map_beats_the_baselines_on_simulated_days() -> None:
     """One inspection of three viewpoints per subfield (the engine's default)."""
     pooled = run_days(VIEWPOINTS, SEEDS)
     ours, fixed, idw_s = pooled["map, chosen"], pooled["map, fixed spread"], pooled["IDW sensors"]
-    # Met: calibrated uncertainty, both ways of choosing viewpoints.
+    # Met: calibrated uncertainty, both ways of choosing viewpoints; chosen viewpoints at
+    # least as good as the fixed spread (measured 2.90 against 2.94 % RMSE: a 1 % margin).
     assert 0.85 <= np.mean(ours.inside) <= 0.95
     assert 0.85 <= np.mean(fixed.inside) <= 0.95
-    # Beaten by a clear margin, but the issue's targets are NOT met with three viewpoints
-    # (measured over these 15 days: 0.73 x IDW-from-sensors, dry-fraction error 0.115,
-    # chosen viewpoints 7 % worse than the fixed spread; docs/moisture-map.md): these
-    # assertions guard the measured level, they are not the targets.
-    assert rmse(ours) <= 0.8 * rmse(idw_s) and rmse(fixed) <= 0.8 * rmse(idw_s)
-    assert rmse(ours) < rmse(pooled["IDW sensors+views"])
-    assert np.mean(ours.frac_err) <= 0.14 and np.mean(fixed.frac_err) <= 0.14
-    assert np.mean(ours.frac_err) < 0.6 * np.mean(idw_s.frac_err)
-    assert rmse(ours) <= 1.15 * rmse(fixed)
+    assert rmse(ours) <= rmse(fixed)
+    # Beaten by a clear margin, but two of the issue's targets are NOT met with three
+    # viewpoints (measured over these 15 days: 0.67 x IDW-from-sensors, dry-fraction error
+    # 0.103; docs/moisture-map.md): these assertions guard the measured level.
+    assert rmse(ours) <= 0.75 * rmse(idw_s) and rmse(fixed) <= 0.75 * rmse(idw_s)
+    assert rmse(ours) < 0.95 * rmse(pooled["IDW sensors+views"])
+    assert np.mean(ours.frac_err) <= 0.12 and np.mean(fixed.frac_err) <= 0.12
+    assert np.mean(ours.frac_err) < 0.5 * np.mean(idw_s.frac_err)
 
 
 def test_more_viewpoints_per_inspection() -> None:
@@ -227,5 +229,5 @@ def test_more_viewpoints_per_inspection() -> None:
     assert rmse(ours) <= 0.6 * rmse(pooled["IDW sensors"])
     assert np.mean(ours.frac_err) <= 0.10
     assert 0.85 <= np.mean(ours.inside) <= 0.95
-    # Chosen viewpoints beat the fixed spread (measured 2.36 against 2.63 % RMSE).
+    # Chosen viewpoints beat the fixed spread (measured 2.28 against 2.63 % RMSE).
     assert rmse(ours) <= 0.95 * rmse(fixed)
