@@ -8,11 +8,10 @@ moisture is a level per subfield that dries over time, plus a smooth spatial pat
 patches, so one sensor can read dry where most of its subfield is not; with
 `patches_per_subfield` the soil has dry spots of its own, clear of the sensors, that dry ahead
 of their subfield, and `truth_per_cell` gives the truth per map cell (for tests). Every device
-speaks its real
-protocol: the XBee coordinator twin and the Firebird V twin sit on pseudo-terminals and the
-project's own drivers open them; the cameras render what the robot and the camera above
-the field would see. One `ScaledClock` runs the world (and should run the engine) `speed`
-times faster than real time.
+speaks its real protocol: the XBee coordinator twin and the Firebird V twin sit on
+pseudo-terminals and the project's own drivers open them; the cameras render what the robot
+and the camera above the field would see. One `ScaledClock` runs the world (and should run
+the engine) `speed` times faster than real time.
 """
 
 from __future__ import annotations
