@@ -128,6 +128,8 @@ class FirebirdTwin:
         self._thread: threading.Thread | None = None
         self._running = False
         self._wake_r, self._wake_w = os.pipe()
+        self._turns = 0  # the twin's loop passes, for unplug to see its select() end
+        self._turned = threading.Condition()
         self._pty.plug()
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -164,8 +166,14 @@ class FirebirdTwin:
             self._log("unplug")
             self._pty.unplug()
             self._rxbuf.clear()
+            turns = self._turns
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"x")
+        # A select() in progress on the closed master keeps the pty open until it returns
+        # (the kernel holds the file): the cable is only gone once the loop has turned.
+        if self._thread is not None and self._thread is not threading.current_thread():
+            with self._turned:
+                self._turned.wait_for(lambda: self._turns != turns, 2.0)
 
     def replug(self) -> None:
         """Plug it back in: a new pty appears behind the same `port` path."""
@@ -340,6 +348,9 @@ class FirebirdTwin:
     def _run(self) -> None:
         while self._running:
             with self._lock:
+                with self._turned:
+                    self._turns += 1
+                    self._turned.notify_all()
                 master = self._pty.master
                 self._advance()
                 timeout = self._next_event_s()
