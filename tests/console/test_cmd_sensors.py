@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from console.cli import main
+from hardware import serialport
 from hardware.sim.xbee_twin import SimRouter, XBeeCoordinatorTwin
 
 ROUTERS = (
@@ -107,10 +108,21 @@ def test_config_gives_subfield_and_moisture(
     assert unconfigured["subfield"] is None and unconfigured["vwc_pct"] is None
 
 
-def test_human_output_shows_readings_and_drop_counts(capsys: pytest.CaptureFixture[str]) -> None:
+def test_human_output_shows_readings_and_drop_counts(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     with XBeeCoordinatorTwin(ROUTERS[:1], api_mode=1, interval_s=0.05, source=source) as twin:
-        twin.inject_garbage(b"\x01\x02\x03\x04")
-        twin.corrupt_next(1)
+        opened = serialport.serial.serial_for_url
+
+        def open_then_fault(*args: object, **kwargs: object) -> object:
+            # The faults go on the line once the port is open: opening flushes its input,
+            # and bytes sent before it (a slow start on a loaded machine) never arrive.
+            port = opened(*args, **kwargs)
+            twin.inject_garbage(b"\x01\x02\x03\x04")
+            twin.corrupt_next(1)
+            return port
+
+        monkeypatch.setattr(serialport.serial, "serial_for_url", open_then_fault)
         status = main(["sensors", "--port", twin.port, "--mode", "api1", "--count", "2"])
     assert status == 0
     out = capsys.readouterr().out.splitlines()
