@@ -7,6 +7,7 @@ import asyncio
 import math
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -169,8 +170,14 @@ def test_sensors_sample_the_field_at_their_positions() -> None:
     assert seen["S2"].vwc_pct is not None and seen["S2"].vwc_pct < 20.0
 
 
+ACK_WALL_S = 1.0
+"""The robot's acknowledgement timeout in wall seconds: the configured 0.5 s of world time
+is 50 ms of wall time at speed 10, less than a loaded machine may take to schedule the
+twin's thread."""
+
+
 def _driver(world: SimWorld) -> FirebirdDriver:
-    spec = world.config.robot.spec
+    spec = replace(world.config.robot.spec, ack_timeout_s=ACK_WALL_S * world.speed)
     link = SerialLink(world.robot_port, spec.baudrate, timeout_s=0.05)
     return FirebirdDriver(
         link,
