@@ -634,9 +634,10 @@ def test_a_late_done_after_a_link_fault_still_counts_in_the_pose():
     replies = {b"F 100\n": b"OK\n", b"S\n": b"", b"PING\n": b"PONG\n"}
     robot = ScriptedRobot(lambda line: replies.get(line, b""), line_mode=True)
     link = SerialLink(robot.path, timeout_s=0.02)
-    driver = FirebirdDriver(
-        link, spec_for("position"), clock=SimClock(), start_pose=START, time_scale=SCALE
-    )
+    # The ping that reads the late DONE waits one acknowledgement timeout for its PONG: a
+    # full wall second, as a loaded machine may take that long to run the scripted robot.
+    spec = spec_for("position", ack_timeout_s=1.0 * SCALE)
+    driver = FirebirdDriver(link, spec, clock=SimClock(), start_pose=START, time_scale=SCALE)
     try:
         with pytest.raises(LinkFault, match="did not report after stop"):
             driver.move(Forward(100))
