@@ -411,13 +411,23 @@ async def test_clock_and_ages_keep_moving_while_the_engine_is_quiet(
     fake_engine: FakeEngine,
 ) -> None:
     app = make_app(fake_engine)
+    shown: list[str] = []
+
+    def showing(clock: str) -> bool:
+        # The clock and the age from one picture of the screen: read apart, a loaded
+        # machine may redraw (a second later) in between.
+        shown[:] = screen_lines(app)
+        return app.connected and clock in shown[0]
+
+    def s1_row() -> str:
+        return next(line for line in shown if " S1 " in line)
+
     async with app.run_test(size=(80, 24)) as pilot:
-        await until(pilot, lambda: app.connected and "10:00:00" in screen_lines(app)[0])
-        assert " 3s " in app.query_one("#sensors").row_text("S1")
+        await until(pilot, lambda: showing("10:00:00"))
+        assert " 3s " in s1_row(), s1_row()
         # No message for a while: the engine's clock (1x so far) and the age run on.
-        await until(pilot, lambda: "10:00:02" in screen_lines(app)[0], timeout_s=10)
-        age = app.query_one("#sensors").row_text("S1").split()[4]
-        assert age in ("5s", "6s"), age
+        await until(pilot, lambda: showing("10:00:02"), timeout_s=10)
+        assert " 5s " in s1_row() or " 6s " in s1_row(), s1_row()
         # Once lost, nothing is extrapolated: the last engine time stays.
         fake_engine.go_down()
         await until(pilot, lambda: not app.connected)
