@@ -26,6 +26,8 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from waiting import WAIT_S
+
 from core.config import load_config
 from hardware.sim.firebird_twin import FirebirdTwin, TwinEvent
 
@@ -307,8 +309,11 @@ class PtyConsole:
             self.master = None
 
 
-def start_moving(twin: FirebirdTwin, poke: Callable[[], None], timeout_s: float = 25.0) -> None:
-    """Call `poke` (a key press, a command) every 0.7 s until the twin moves."""
+def start_moving(twin: FirebirdTwin, poke: Callable[[], None], timeout_s: float = WAIT_S) -> None:
+    """Call `poke` (a key press, a command) every 0.7 s until the twin moves.
+
+    The bound is the tests' generous one: it covers a loaded machine starting the service's
+    engine and planning the trip, which is not what these tests prove."""
     deadline = time.monotonic() + timeout_s
     while twin.moving is None:
         if time.monotonic() > deadline:
