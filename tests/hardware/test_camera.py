@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from waiting import wait_for
+from waiting import WAIT_S, wait_for
 
 from core.errors import DeviceError, InputError
 from hardware.camera import (
@@ -288,19 +288,24 @@ class _MjpegServer:
 
 def test_live_stream_gives_fresh_frames_not_buffered_ones():
     """A real MJPEG-over-HTTP camera read by OpenCV/FFmpeg: each grab is a current frame."""
-    server = _MjpegServer()
+    # 20 frames a second: five frames of slack are a quarter second of the reader's delay.
+    server = _MjpegServer(period_s=0.05)
     source = open_camera(server.url)
     try:
         assert isinstance(source, VideoSource) and source.live
-        source.grab(10.0)
+        # The waits are the tests' generous bound (FFmpeg opening the stream, and the server's
+        # and the reader's threads, are slow on a loaded machine): freshness is judged by
+        # the frame's number, not by how long it took.
+        source.grab(WAIT_S)
         for _ in range(3):
             # Let the camera run on without anybody grabbing, as between two viewpoints.
             mark = server.sent
-            wait_for(lambda m=mark: server.sent >= m + 15, 5.0)
+            wait_for(lambda m=mark: server.sent >= m + 15, WAIT_S)
             asked_at = server.sent
-            level = float(np.median(source.grab(5.0)))
-            # A buffered read would hand out the frame after the previous grab (~15 old).
-            assert level >= min(asked_at, 255) - 3, (level, asked_at)
+            level = float(np.median(source.grab(WAIT_S)))
+            # A buffered read would hand out the frame after the previous grab (~15 old); a
+            # reader that keeps up is behind by the few frames a busy machine delays it.
+            assert level >= min(asked_at, 255) - 5, (level, asked_at)
     finally:
         source.close()
         server.close()
