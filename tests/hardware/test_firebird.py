@@ -71,10 +71,11 @@ def rig(
     spec: RobotSpec | None = None,
     clock: SimClock | None = None,
     on_link: Callable[[str], None] | None = None,
+    scale: float | None = None,
     **twin_kw,
 ) -> Iterator[tuple[FirebirdTwin, FirebirdDriver, SimClock]]:
     spec = spec or spec_for(protocol)
-    scale = scale_for(protocol)
+    scale = scale or scale_for(protocol)
     clock = clock or SimClock(scale)
     twin = FirebirdTwin(protocol, spec=spec, start_pose=START, speed_scale=scale, **twin_kw)
     twin.start()
@@ -253,7 +254,10 @@ def test_parse_done():
     ],
 )
 def test_each_move_against_the_twin(protocol, cmd, wire):
-    with rig(protocol) as (twin, driver, _):
+    # Keypad moves are reckoned from when the host saw the echoes: its scheduling delay
+    # becomes distance, times the speed-up. At the wall's own pace RECKON_DEG is 78 ms of
+    # delay (at KEYPAD_SCALE 19 ms, less than a loaded machine may take to wake a thread).
+    with rig(protocol, scale=1.0 if protocol == "keypad" else None) as (twin, driver, _):
         out = driver.move(cmd)
         assert out.completed and out.reason is None
         want = cmd.mm if isinstance(cmd, Forward) else cmd.deg
