@@ -6,7 +6,7 @@ import os
 import time
 
 import pytest
-from waiting import wait_for
+from waiting import WAIT_S, wait_for
 
 from core.errors import DeviceError
 from core.grid import Pose
@@ -138,7 +138,7 @@ def test_unplug_replug_keeps_the_path():
         twin.replug()
         assert twin.plugged and twin.port == path
         assert os.path.realpath(path) == twin.device  # the same path names the new pty
-        assert wait_for(pong)  # the link reopened `path` and the twin answers on it again
+        wait_for(pong, WAIT_S, "a PONG over the reopened path")  # the twin answers there again
         assert link.is_up
     events = [e.what for e in twin.events()]
     assert events.count("rx PING") >= 2
