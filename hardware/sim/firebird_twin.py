@@ -130,6 +130,7 @@ class FirebirdTwin:
         self._wake_r, self._wake_w = os.pipe()
         self._turns = 0  # the twin's loop passes, for unplug to see its select() end
         self._turned = threading.Condition()
+        self._rx_last = 0.0  # wall time of the last read under `rx_bytes_per_s`
         self._pty.plug()
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -365,8 +366,15 @@ class FirebirdTwin:
             if master is None or master not in ready:
                 continue
             rate = self.faults.rx_bytes_per_s
+            size = 4096
+            if rate > 0:
+                # What the radio carried since the last read (at most 0.1 s of it): pacing
+                # by sleeps alone would slow it down on a busy machine, where sleeps overrun.
+                now = time.monotonic()
+                size = max(1, int(rate * min(0.1, max(0.01, now - self._rx_last))))
+                self._rx_last = now
             try:
-                data = os.read(master, max(1, int(rate * 0.01)) if rate > 0 else 4096)
+                data = os.read(master, size)
             except (BlockingIOError, InterruptedError):
                 continue
             except OSError:
@@ -379,7 +387,7 @@ class FirebirdTwin:
                 for byte in data:
                     self._receive(byte)
             if rate > 0:
-                time.sleep(len(data) / rate)
+                time.sleep(0.01)
 
     def _next_event_s(self) -> float:
         """Wall seconds until the current move finishes, bounded for a lively loop."""
