@@ -13,7 +13,7 @@ import time
 
 import pytest
 from test_firebird import START, _run_in_thread, rig
-from waiting import wait_for
+from waiting import WAIT_S, wait_for
 
 from core.motion import Forward, Rotate
 from hardware.firebird_wire import POSITION_STOP
@@ -96,7 +96,10 @@ def test_a_lost_stop_is_repeated_until_the_robot_obeys(protocol):
         wait_for(lambda: twin.moving is None, OBEY_S + 2 * driver.spec.ack_timeout_s)
         t.join(10)
         assert not box.get("value").completed
-        assert driver.stopper.writes >= 3 and not driver.stopper.pending
+        # The sender counts a write after it returns: on a busy machine the robot can obey
+        # (and the move return) before that count is made.
+        wait_for(lambda: driver.stopper.writes >= 3, WAIT_S, seen=lambda: driver.stopper.writes)
+        assert not driver.stopper.pending
         assert [e.what for e in twin.events() if e.sim_s >= t0].count("lost stop") == 2
 
 
