@@ -128,6 +128,9 @@ class FirebirdTwin:
         self._thread: threading.Thread | None = None
         self._running = False
         self._wake_r, self._wake_w = os.pipe()
+        self._turns = 0  # the twin's loop passes, for unplug to see its select() end
+        self._turned = threading.Condition()
+        self._rx_last = 0.0  # wall time of the last read under `rx_bytes_per_s`
         self._pty.plug()
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -164,8 +167,14 @@ class FirebirdTwin:
             self._log("unplug")
             self._pty.unplug()
             self._rxbuf.clear()
+            turns = self._turns
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"x")
+        # A select() in progress on the closed master keeps the pty open until it returns
+        # (the kernel holds the file): the cable is only gone once the loop has turned.
+        if self._thread is not None and self._thread is not threading.current_thread():
+            with self._turned:
+                self._turned.wait_for(lambda: self._turns != turns, 2.0)
 
     def replug(self) -> None:
         """Plug it back in: a new pty appears behind the same `port` path."""
@@ -340,6 +349,9 @@ class FirebirdTwin:
     def _run(self) -> None:
         while self._running:
             with self._lock:
+                with self._turned:
+                    self._turns += 1
+                    self._turned.notify_all()
                 master = self._pty.master
                 self._advance()
                 timeout = self._next_event_s()
@@ -354,8 +366,15 @@ class FirebirdTwin:
             if master is None or master not in ready:
                 continue
             rate = self.faults.rx_bytes_per_s
+            size = 4096
+            if rate > 0:
+                # What the radio carried since the last read (at most 0.1 s of it): pacing
+                # by sleeps alone would slow it down on a busy machine, where sleeps overrun.
+                now = time.monotonic()
+                size = max(1, int(rate * min(0.1, max(0.01, now - self._rx_last))))
+                self._rx_last = now
             try:
-                data = os.read(master, max(1, int(rate * 0.01)) if rate > 0 else 4096)
+                data = os.read(master, size)
             except (BlockingIOError, InterruptedError):
                 continue
             except OSError:
@@ -368,7 +387,7 @@ class FirebirdTwin:
                 for byte in data:
                     self._receive(byte)
             if rate > 0:
-                time.sleep(len(data) / rate)
+                time.sleep(0.01)
 
     def _next_event_s(self) -> float:
         """Wall seconds until the current move finishes, bounded for a lively loop."""
